@@ -1,0 +1,118 @@
+"""Every number of the simulator and the reward in one place, with the paper's values.
+
+Values the paper gives (Ghosh et al. 2020, "Experimental Settings"): 360 steps of 4 min,
+R_s = 10 km, R_c = 300 km, neighbourhood radius 1000 km, α = −1000 per conflict,
+β = −100 for congestion, γ = −1 per km behind schedule, a quadratic fuel cost centred on the
+aircraft's average scheduled speed in three presets. Values it does not give are choices,
+marked ``Choice:`` below with the reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from torchrl_atc.geodesy import FEET_M
+
+SLOW_DOWN, KEEP, SPEED_UP = 0, 1, 2
+"""The three actions of every aircraft."""
+
+REWARD_TERMS = ("conflict", "congestion", "delay", "fuel")
+"""Order of the reward terms wherever they are kept apart."""
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the four reward terms (α, β, γ, δ in the paper).
+
+    The reward of an aircraft for one decision step is
+    ``conflict·I[loss of separation during the step] + congestion·I[more than N_c others
+    within R_c] + delay_per_km·max(0, scheduled − flown distance)/1 km
+    + fuel_per_mps2·(v − v0)²`` with ``v`` the mean ground speed flown during the step and
+    ``v0`` the aircraft's average scheduled speed (m/s).
+    """
+
+    conflict: float = -1000.0
+    congestion: float = -100.0
+    delay_per_km: float = -1.0
+    # Choice: the paper shows F only as a figure. A quadratic in m/s with these weights
+    # makes a sustained +10 m/s cost 50 (high), 5 (medium) or 0.5 (low) per step, against
+    # 2.4 km (2.4 reward) less lateness gained per step and step: speeding a late
+    # aircraft up then pays off in "low", about breaks even in "medium", never in "high",
+    # the qualitative ordering the paper reports.
+    fuel_per_mps2: float = -0.05
+
+
+REWARD_PRESETS: dict[str, RewardWeights] = {
+    "high": RewardWeights(fuel_per_mps2=-0.5),
+    "medium": RewardWeights(fuel_per_mps2=-0.05),
+    "low": RewardWeights(fuel_per_mps2=-0.005),
+    # Brittain & Wei (2019) reward only losses of separation (−1 each); their
+    # distance-shaped near-conflict term has no counterpart in our sparse setting.
+    "conflict_only": RewardWeights(conflict=-1.0, congestion=0.0, delay_per_km=0.0, fuel_per_mps2=0.0),
+}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulator settings. SI units: seconds, metres, m/s."""
+
+    step_s: float = 240.0
+    """Decision step: 4 min, as in the paper."""
+    max_steps: int = 360
+    """Horizon cap: 24 h. An episode normally ends earlier, when every flight has left."""
+    substep_s: float = 30.0
+    """Conflict checks run on sub-intervals of this length, each with an exact test of the
+    linear relative motion inside it (so nothing is missed between samples)."""
+
+    speed_step_mps: float = 5.0
+    """Choice: δ of the action space, about 10 kt, the granularity of ATC speed instructions."""
+    max_speed_offset_mps: float = 20.0
+    """Choice: v_min/v_max are the scheduled speed ∓ 20 m/s (about ±9 % of a 228 m/s
+    cruise, Mach ±0.07 at FL350): a per-aircraft band, because the fleet mixes types whose
+    scheduled speeds span 190–295 m/s on the reference day. The schedule itself is always
+    inside the band, so "keep" every step flies the schedule exactly."""
+
+    separation_m: float = 10_000.0
+    """R_s, horizontal separation minimum of the paper."""
+    vertical_separation_m: float = 1000.0 * FEET_M
+    """Two aircraft this close vertically (or closer) may conflict; 1000 ft, the RVSM minimum."""
+    vertical_rule: bool = True
+    """True: a conflict needs both horizontal and vertical loss of separation (as ELSA-ABM
+    counts it). False: horizontal only, the paper's literal reading."""
+
+    congestion_radius_m: float = 300_000.0
+    """R_c of the paper."""
+    congestion_threshold: int = 34
+    """Choice: N_c. On the reference day flown on schedule the number of other aircraft
+    within 300 km at step instants has median 21, p90 34, p99 43; "more than 34" marks the
+    busiest ~10 % of aircraft-steps, the tail where a controller's workload actually binds,
+    while leaving the penalty rare enough not to drown the other terms."""
+
+    neighbourhood_radius_m: float = 1_000_000.0
+    """Neighbours farther than this are not observed (paper: 1000 km)."""
+    n_neighbours: int = 4
+    """Choice: N nearest aircraft observed. Four covers the aircraft that can reach the
+    ownship within a few steps on the reference day and keeps KBSF's state small."""
+
+    geohash_coarse: int = 3
+    """Choice: geohash precision of the coarse 3×3 grid: 1.41°×1.41° cells (~110×156 km),
+    so the grid spans ~400 km, about the congestion radius."""
+    geohash_fine: int = 4
+    """Choice: precision of the fine 3×3 grid: 0.35°×0.18° cells (~28×20 km), two to three
+    separation radii per cell."""
+
+    reward: RewardWeights = field(default_factory=RewardWeights)
+
+    @property
+    def substeps(self) -> int:
+        n = round(self.step_s / self.substep_s)
+        if n < 1 or abs(n * self.substep_s - self.step_s) > 1e-9:
+            raise ValueError(f"step_s={self.step_s} is not a whole number of substep_s={self.substep_s}")
+        return n
+
+    def with_reward(self, preset: str) -> "SimConfig":
+        """This config with one of :data:`REWARD_PRESETS` as its reward."""
+        try:
+            return replace(self, reward=REWARD_PRESETS[preset])
+        except KeyError:
+            raise ValueError(f"unknown reward preset {preset!r}; choose from {sorted(REWARD_PRESETS)}") from None

@@ -1,0 +1,125 @@
+"""Aircraft motion over one decision step, for many aircraft at once.
+
+Within a decision step an aircraft's speed offset is constant, so on each route segment it
+flies at ``scheduled segment speed + offset``: distance is a piecewise-linear function of
+time, with breaks where it passes route points. :func:`fly` evaluates that function exactly
+at the step's sample instants (every ``substep_s``) for all aircraft together, over a
+window of the next W segments of each route (W grows until every aircraft's window covers
+the step), so no Python loop runs over aircraft or over points.
+
+Before an aircraft enters, and after it leaves, its samples are extrapolated along its
+first / last segment at its speed there: relative motion stays linear inside every
+sub-interval, and the conflict test then clips to the instants the aircraft is actually
+airborne (:attr:`Trajectory.start_s`, :attr:`Trajectory.end_s`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from torchrl_atc.sim.routes import Routes
+
+MIN_SPEED_MPS = 10.0
+"""Floor on any flown speed, so that a (malformed) very slow segment cannot stall an aircraft."""
+
+
+@dataclass
+class Trajectory:
+    """Samples of N aircraft over one step: instants ``t0 + j·substep_s``, j = 0..S.
+
+    Attributes:
+        unit: [N, S+1, 3] positions as unit vectors.
+        altitude_m: [N, S+1].
+        start_s, end_s: [N] the part of the step during which the aircraft is airborne.
+        dist_m: [N] route distance at the end of the step (clipped to the route length).
+        seg: [N] segment at the end of the step.
+        left: [N] the aircraft reached its last point during the step.
+        mean_speed_mps: [N] distance flown over time airborne during the step (the
+            scheduled-time speed for an aircraft airborne for no time at all).
+    """
+
+    unit: np.ndarray
+    altitude_m: np.ndarray
+    start_s: np.ndarray
+    end_s: np.ndarray
+    dist_m: np.ndarray
+    seg: np.ndarray
+    left: np.ndarray
+    mean_speed_mps: np.ndarray
+
+
+def speed_mps(routes: Routes, seg: np.ndarray, offset_mps: np.ndarray) -> np.ndarray:
+    """Ground speed flown on segment ``seg`` with speed offset ``offset_mps``."""
+    return np.maximum(routes.seg_speed_mps[seg] + offset_mps, MIN_SPEED_MPS)
+
+
+def fly(
+    routes: Routes,
+    flight: np.ndarray,
+    dist_m: np.ndarray,
+    seg: np.ndarray,
+    offset_mps: np.ndarray,
+    entry_s: np.ndarray,
+    t0_s: float,
+    step_s: float,
+    substeps: int,
+    window: int = 4,
+) -> tuple[Trajectory, int]:
+    """Fly N aircraft from ``t0_s`` for one step; returns the trajectory and the window used.
+
+    ``dist_m``/``seg`` are each aircraft's state at ``t0_s`` (distance 0 on the first
+    segment for an aircraft that enters during the step, at ``entry_s``). ``window`` is a
+    starting guess of how many segments a step can span; the returned value is a good
+    guess for the next call.
+    """
+    n = len(flight)
+    start = np.maximum(entry_s, t0_s)
+    t_samples = t0_s + step_s / substeps * np.arange(substeps + 1)
+    elapsed = t_samples[None, :] - start[:, None]  # [N, S+1], < 0 before entry
+    last_seg = routes.last_point[flight] - 1
+    remaining_first = routes.cum_dist_m[seg + 1] - dist_m
+    while True:
+        idx = seg[:, None] + np.arange(window)[None, :]  # [N, W]
+        valid = idx <= last_seg[:, None]
+        idx_c = np.minimum(idx, last_seg[:, None])
+        v = speed_mps(routes, idx_c, offset_mps[:, None])
+        length = routes.seg_len_m[idx_c]
+        length[:, 0] = remaining_first
+        reach = np.cumsum(np.where(valid, length / v, np.inf), axis=1)  # time to each window end
+        if n == 0 or not np.any(valid[:, -1] & (reach[:, -1] < elapsed[:, -1])):
+            break
+        window *= 2
+    n_valid = valid.sum(axis=1)
+    rows = np.arange(n)[:, None]
+    done = (reach[:, None, :] <= elapsed[:, :, None]).sum(axis=2)  # [N, S+1] segments completed
+    exited = done >= n_valid[:, None]
+    w = np.minimum(done, n_valid[:, None] - 1)  # window segment each sample lies on
+    # time and distance at the start of that segment (its end, for samples after the exit)
+    reach_prev = np.where(exited, reach[rows, w], np.where(w > 0, reach[rows, w - 1], 0.0))
+    seg_j = idx_c[rows, w]
+    base = np.where(exited, routes.cum_dist_m[seg_j + 1], np.where(w > 0, routes.cum_dist_m[seg_j], dist_m[:, None]))
+    d_j = base + v[rows, w] * (elapsed - reach_prev)
+
+    unit, alt = routes.position(seg_j.ravel(), d_j.ravel())
+    exit_s = start + reach[np.arange(n), n_valid - 1]
+    t1 = t0_s + step_s
+    left = exit_s <= t1 + 1e-6  # whole-second schedules end on grid instants; ignore rounding
+    end = np.minimum(exit_s, t1)
+    total = routes.total_dist_m[flight]
+    dist_end = np.minimum(d_j[:, -1], total)
+    airborne = end - start
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_speed = np.where(airborne > 0, (dist_end - dist_m) / airborne, speed_mps(routes, seg, offset_mps))
+    traj = Trajectory(
+        unit=unit.reshape(n, substeps + 1, 3),
+        altitude_m=alt.reshape(n, substeps + 1),
+        start_s=start,
+        end_s=end,
+        dist_m=dist_end,
+        seg=seg_j[:, -1],
+        left=left,
+        mean_speed_mps=mean_speed,
+    )
+    return traj, int(np.max(w[:, -1], initial=0)) + 2

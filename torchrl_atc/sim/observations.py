@@ -1,0 +1,105 @@
+"""Per-aircraft observation features of the paper (SI units, float32 at the output).
+
+- local: the aircraft's own state (:data:`LOCAL_FEATURES`);
+- neighbours: for the N nearest aircraft within the neighbourhood radius, the relative
+  distance and relative velocity (as range rate), plus the vertical offset, which decides
+  whether a close pair is a conflict under the vertical rule (:data:`NEIGHBOUR_FEATURES`);
+  missing neighbours read as "at the radius, not closing, same level";
+- grids: two 3×3 geohash grids (coarse, fine) of aircraft counts, for the deep policies.
+
+KBSF uses local + neighbours ("the KBSF features"); the deep policies add the grids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from torchrl_atc.geodesy import from_unit_vectors
+from torchrl_atc.sim.geohash import grid_counts
+from torchrl_atc.sim.proximity import ScenarioTree
+
+LOCAL_FEATURES = (
+    "lat_rad",
+    "lon_rad",
+    "speed_mps",
+    "heading_sin",
+    "heading_cos",
+    "distance_to_go_m",
+    "lateness_s",  # now minus the scheduled time of the current position: > 0 is late
+)
+NEIGHBOUR_FEATURES = ("distance_m", "range_rate_mps", "altitude_diff_m")
+
+
+@dataclass
+class Observation:
+    """Observations of the A aircraft airborne at one decision instant.
+
+    ``ids`` are global aircraft ids ``scenario·F + flight``, sorted; every other array is
+    aligned with them.
+    """
+
+    ids: np.ndarray  # [A] int64
+    scenario: np.ndarray  # [A] int64
+    flight: np.ndarray  # [A] int64
+    local: np.ndarray  # [A, len(LOCAL_FEATURES)] float32
+    neighbours: np.ndarray  # [A, N, len(NEIGHBOUR_FEATURES)] float32
+    grids: np.ndarray  # [A, 2, 3, 3] float32, coarse then fine
+
+
+@dataclass
+class Kinematic:
+    """Where the airborne aircraft are at one instant and how they move (SI, ECEF unit frame)."""
+
+    unit: np.ndarray  # [A, 3]
+    altitude_m: np.ndarray  # [A]
+    velocity_mps: np.ndarray  # [A, 3] ground velocity, tangent to the sphere
+    speed_mps: np.ndarray  # [A]
+
+
+def observe(
+    ids: np.ndarray,
+    scenario: np.ndarray,
+    flight: np.ndarray,
+    kin: Kinematic,
+    distance_to_go_m: np.ndarray,
+    lateness_s: np.ndarray,
+    tree: ScenarioTree,
+    n_neighbours: int,
+    neighbourhood_radius_m: float,
+    geohash_precisions: tuple[int, int],
+) -> Observation:
+    """Assemble the observation of every airborne aircraft (all arrays aligned with ``ids``)."""
+    lat, lon = from_unit_vectors(kin.unit)
+    # heading from the velocity's east and north components (local frame at lat, lon)
+    sin_lat, cos_lat, sin_lon, cos_lon = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    vx, vy, vz = kin.velocity_mps[:, 0], kin.velocity_mps[:, 1], kin.velocity_mps[:, 2]
+    v_east = cos_lon * vy - sin_lon * vx
+    v_north = cos_lat * vz - sin_lat * (cos_lon * vx + sin_lon * vy)
+    speed = np.maximum(np.hypot(v_east, v_north), 1e-9)
+    local = np.stack((lat, lon, kin.speed_mps, v_east / speed, v_north / speed, distance_to_go_m, lateness_s), axis=-1)
+
+    idx, dist = tree.nearest(n_neighbours, neighbourhood_radius_m)
+    found = idx >= 0
+    j = np.where(found, idx, 0)
+    rel_pos = tree.xyz[j] - tree.xyz[:, None, :]  # same scenario, so the offsets cancel
+    rel_vel = kin.velocity_mps[j] - kin.velocity_mps[:, None, :]
+    norm = np.maximum(np.linalg.norm(rel_pos, axis=-1), 1e-9)
+    rate = np.einsum("ikd,ikd->ik", rel_pos, rel_vel) / norm
+    dalt = kin.altitude_m[j] - kin.altitude_m[:, None]
+    neighbours = np.stack(
+        (np.where(found, dist, neighbourhood_radius_m), np.where(found, rate, 0.0), np.where(found, dalt, 0.0)),
+        axis=-1,
+    )
+
+    lat_deg, lon_deg = np.degrees(lat), np.degrees(lon)
+    grids = grid_counts(lat_deg, lon_deg, scenario, geohash_precisions)
+    return Observation(
+        ids=ids,
+        scenario=scenario,
+        flight=flight,
+        local=local.astype(np.float32),
+        neighbours=neighbours.astype(np.float32),
+        grids=grids.astype(np.float32),
+    )

@@ -1,0 +1,381 @@
+"""The simulator: a batch of B scenarios of one day, stepped together (numpy only).
+
+Every aircraft of every scenario has a global id ``scenario·F + flight``. An aircraft is
+*waiting* until its entry time (its first scheduled time plus the scenario's shift),
+*active* while it flies its route, and *left* once it reached its last point; at every
+step
+waiting + active + left = F in each scenario. Aircraft active at a decision instant are the
+agents: each chooses slow down / keep / speed up, which moves its persistent speed offset by
+−δ, 0, +δ. The reward of the step that follows goes to exactly those agents.
+
+The schedule that defines lateness is the real one: a scenario's shift delays (or
+advances) the departure, not the schedule (the paper's "random delay ... around the
+aircraft's (true) departure time"), so a late aircraft can recover by speeding up.
+
+No global state: a :class:`Simulator` is a plain object, many can live in one process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from torchrl_atc.data.flightplan import FlightPlans
+from torchrl_atc.geodesy import EARTH_RADIUS_M
+from torchrl_atc.sim.config import KEEP, REWARD_TERMS, SimConfig
+from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
+from torchrl_atc.sim.observations import Kinematic, Observation, observe
+from torchrl_atc.sim.proximity import ScenarioTree, chord_m, separation_lost
+
+WAITING, ACTIVE, LEFT = 0, 1, 2
+
+
+@dataclass
+class Transition:
+    """What the agents of the previous decision instant got for their actions.
+
+    Aligned with the previous :class:`Observation`'s ``ids`` (the agents that acted).
+    """
+
+    ids: np.ndarray  # [A] int64
+    reward: np.ndarray  # [A] float64, the sum of the terms
+    terms: np.ndarray  # [A, 4] float64 weighted terms, in REWARD_TERMS order
+    conflict: np.ndarray  # [A] bool, lost separation with someone during the step
+    congested: np.ndarray  # [A] bool, more than N_c others within R_c at the step's end
+    delay_km: np.ndarray  # [A] distance behind the schedule at the step's end
+    mean_speed_mps: np.ndarray  # [A] flown during the step
+    left: np.ndarray  # [A] bool, reached its last point during the step
+
+
+@dataclass
+class StepResult:
+    """The state of the batch at one decision instant."""
+
+    step: int
+    time_s: float  # seconds since the Unix epoch
+    observation: Observation  # the agents of this instant
+    transition: Transition | None  # None right after reset
+    waiting: np.ndarray  # [B] per scenario
+    active: np.ndarray  # [B]
+    left: np.ndarray  # [B]
+    conflict_pairs: np.ndarray  # [B] pairs that lost separation during the last step
+    done: np.ndarray  # [B] every flight of the scenario has left
+    truncated: np.ndarray  # [B] the horizon cap ended the scenario first
+
+
+class Simulator:
+    """Steps a batch of scenarios of one day of flight plans.
+
+    Args:
+        plans: the day, e.g. from :func:`torchrl_atc.data.load_source`.
+        config: simulator and reward settings (the paper's values by default).
+    """
+
+    def __init__(self, plans: FlightPlans, config: SimConfig | None = None):
+        from torchrl_atc.sim.routes import Routes
+
+        self.config = config or SimConfig()
+        self.routes = Routes(plans)
+        self.n_flights = plans.n_flights
+        self._window = 4
+        self._time_s: float | None = None
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, shifts_s: np.ndarray) -> StepResult:
+        """Start B scenarios: ``shifts_s`` [B, F] (or [F]) entry-time shifts in seconds."""
+        shifts = np.atleast_2d(np.asarray(shifts_s, dtype=np.float64))
+        if shifts.shape[1] != self.n_flights:
+            raise ValueError(f"shifts have {shifts.shape[1]} flights, the day has {self.n_flights}")
+        n_b, n_f = shifts.shape
+        self.n_scenarios = n_b
+        self.flight_of = np.tile(np.arange(n_f), n_b)
+        self.scenario_of = np.repeat(np.arange(n_b), n_f)
+        self.entry_s = (self.routes.sched_first_s[None, :] + shifts).ravel()
+        self._order = np.argsort(self.entry_s, kind="stable")
+        self._entry_sorted = self.entry_s[self._order]
+        step = self.config.step_s
+        self._time_s = float(np.floor(self._entry_sorted[0] / step) * step) if n_f else 0.0
+        self._step = 0
+        self.dist_m = np.zeros(n_b * n_f)
+        self.seg = self.routes.first_point[self.flight_of].copy()
+        self.offset_mps = np.zeros(n_b * n_f)
+        self.status = np.zeros(n_b * n_f, dtype=np.int8)
+        self._admitted = int(np.searchsorted(self._entry_sorted, self._time_s, side="right"))
+        self.active_ids = np.sort(self._order[: self._admitted])
+        self.status[self.active_ids] = ACTIVE
+        obs, _ = self._observe()
+        return self._result(obs, None, np.zeros(n_b, dtype=np.int64))
+
+    @property
+    def time_s(self) -> float:
+        if self._time_s is None:
+            raise RuntimeError("call reset() first")
+        return self._time_s
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Apply one action per current agent (aligned with the last observation's ids)
+        and advance every scenario by one decision step."""
+        t0 = self.time_s
+        if self._step >= self.config.max_steps or np.all(self._done()):
+            raise RuntimeError("every scenario of the batch has ended (all flights left or horizon reached); call reset()")
+        agents = self.active_ids
+        offset = self._offsets_after(np.asarray(actions), agents)
+        present = np.concatenate((agents, self._entering()))
+        traj = self._fly(present, offset[present])
+        conflict, pairs_per_scenario = self._conflicts(present, traj)
+
+        self.offset_mps = offset
+        self.dist_m[present] = traj.dist_m
+        self.seg[present] = traj.seg
+        self.status[present] = np.where(traj.left, LEFT, ACTIVE)
+        self.active_ids = np.sort(present[~traj.left], kind="stable")
+        self._admitted += len(present) - len(agents)
+        self._time_s = t0 + self.config.step_s
+        self._step += 1
+
+        stay = ~traj.left
+        order = np.argsort(present[stay])  # active_ids order
+        obs, within_rc = self._observe(traj.unit[stay, -1][order], traj.altitude_m[stay, -1][order])
+        n_a = len(agents)
+        congested = np.zeros(n_a, dtype=bool)
+        still = ~traj.left[:n_a]
+        congested[still] = within_rc[np.searchsorted(self.active_ids, agents[still])] > self.config.congestion_threshold
+        own = self._own_terms(agents, _head(traj, n_a))
+        terms = np.stack((conflict[:n_a], congested, *own), axis=-1) * self._weights()
+        transition = Transition(
+            ids=agents,
+            reward=terms.sum(axis=1),
+            terms=terms,
+            conflict=conflict[:n_a],
+            congested=congested,
+            delay_km=own[0],
+            mean_speed_mps=traj.mean_speed_mps[:n_a],
+            left=traj.left[:n_a],
+        )
+        return self._result(obs, transition, pairs_per_scenario)
+
+    # --------------------------------------------------------------- look-ahead
+    def lookahead(self) -> np.ndarray:
+        """Global reward of the next step for each agent and each of its actions, the
+        others keeping their speed: [A, 3], aligned with the current observation's ids.
+
+        "Global" is the summed reward of all agents of the agent's scenario. Only the
+        terms an agent's choice can change are recomputed: its own delay and fuel, the
+        conflict flags of itself and its partners, the congestion flags of itself and of
+        the aircraft near the congestion radius; all vectorised over agents and pairs.
+        """
+        cfg = self.config
+        agents = self.active_ids
+        n_a = len(agents)
+        present = np.concatenate((agents, self._entering()))
+        n = len(present)
+        sc = self.scenario_of[present]
+        trajs = []
+        for action in range(3):
+            off = self.offset_mps.copy()
+            off[agents] = self._offsets_after(np.full(n_a, action), agents)[agents]
+            trajs.append(self._fly(present, off[present]))
+        keep = trajs[KEEP]
+        w = self._weights()
+
+        # conflicts: the keep pairs, then each agent's deviation against the others' keep
+        spread = max(_max_deviation(t.unit, keep.unit) for t in trajs)
+        ci, cj = self._candidate_pairs(keep, sc, extra_m=2 * spread)
+        k_keep = self._pair_lost(keep, ci, keep, cj)
+        n_conf = np.bincount(ci, k_keep, n) + np.bincount(cj, k_keep, n)
+        flag_keep = n_conf > 0
+        x, y = np.concatenate((ci, cj)), np.concatenate((cj, ci))
+        kxy = np.concatenate((k_keep, k_keep))
+        sel = x < n_a
+        x, y, kxy = x[sel], y[sel], kxy[sel]
+        y_agent = y < n_a
+
+        # congestion at the step's end, from the end positions
+        end = [t.unit[:, -1] for t in trajs]
+        up = [~t.left for t in trajs]
+        spread_end = max(float(np.max(np.linalg.norm(e - end[KEEP], axis=-1), initial=0.0)) for e in end) * EARTH_RADIUS_M
+        tree = ScenarioTree(end[KEEP], sc)
+        gi, gj = tree.pairs(cfg.congestion_radius_m + 2 * spread_end + 1.0)
+        rc = chord_m(cfg.congestion_radius_m)
+        in_keep = up[KEEP][gi] & up[KEEP][gj] & (_chord(end[KEEP][gi], end[KEEP][gj]) <= rc)
+        count_keep = np.bincount(gi, in_keep, n) + np.bincount(gj, in_keep, n)
+        cong_keep = up[KEEP] & (count_keep > cfg.congestion_threshold)
+        gx, gy = np.concatenate((gi, gj)), np.concatenate((gj, gi))
+        gsel = gx < n_a
+        gx, gy = gx[gsel], gy[gsel]
+        in_xy = np.concatenate((in_keep, in_keep))[gsel]
+        gy_agent = gy < n_a
+
+        own_keep = self._own_terms(agents, _head(keep, n_a))
+        base = (
+            w[0] * flag_keep[:n_a] + w[1] * cong_keep[:n_a] + w[2] * own_keep[0] + w[3] * own_keep[1]
+        )
+        total_keep = np.bincount(sc[:n_a], base, self.n_scenarios)
+        out = np.empty((n_a, 3))
+        for action, traj in enumerate(trajs):
+            if action == KEEP:
+                out[:, action] = total_keep[sc[:n_a]]
+                continue
+            k_new = self._pair_lost(traj, x, keep, y)
+            own_conf = np.bincount(x, k_new, n_a) > 0
+            partner = (n_conf[y] - kxy + k_new) > 0
+            d_conf = (own_conf.astype(float) - flag_keep[:n_a]) + np.bincount(
+                x, y_agent * (partner.astype(float) - flag_keep[y]), n_a
+            )
+            in_new = up[action][gx] & up[KEEP][gy] & (_chord(end[action][gx], end[KEEP][gy]) <= rc)
+            own_cong = up[action][:n_a] & (np.bincount(gx, in_new, n_a) > cfg.congestion_threshold)
+            partner_cong = up[KEEP][gy] & ((count_keep[gy] - in_xy + in_new) > cfg.congestion_threshold)
+            d_cong = (own_cong.astype(float) - cong_keep[:n_a]) + np.bincount(
+                gx, gy_agent * (partner_cong.astype(float) - cong_keep[gy]), n_a
+            )
+            own = self._own_terms(agents, _head(traj, n_a))
+            d_own = w[2] * (own[0] - own_keep[0]) + w[3] * (own[1] - own_keep[1])
+            out[:, action] = total_keep[sc[:n_a]] + w[0] * d_conf + w[1] * d_cong + d_own
+        return out
+
+    # ---------------------------------------------------------------- internals
+    def _weights(self) -> np.ndarray:
+        r = self.config.reward
+        return np.array([r.conflict, r.congestion, r.delay_per_km, r.fuel_per_mps2])
+
+    def _offsets_after(self, actions: np.ndarray, agents: np.ndarray) -> np.ndarray:
+        if actions.shape != agents.shape:
+            raise ValueError(f"expected {agents.shape[0]} actions (one per agent), got shape {actions.shape}")
+        if actions.size and (actions.min() < 0 or actions.max() > 2):
+            raise ValueError("actions must be 0 (slow down), 1 (keep) or 2 (speed up)")
+        cfg = self.config
+        offset = self.offset_mps.copy()
+        offset[agents] = np.clip(
+            offset[agents] + (actions - KEEP) * cfg.speed_step_mps, -cfg.max_speed_offset_mps, cfg.max_speed_offset_mps
+        )
+        return offset
+
+    def _entering(self) -> np.ndarray:
+        """Ids of the aircraft that enter during the coming step (entry in (t, t + step])."""
+        upto = int(np.searchsorted(self._entry_sorted, self.time_s + self.config.step_s, side="right"))
+        return self._order[self._admitted : upto]
+
+    def _fly(self, ids: np.ndarray, offset: np.ndarray) -> Trajectory:
+        cfg = self.config
+        traj, self._window = fly(
+            self.routes,
+            self.flight_of[ids],
+            self.dist_m[ids],
+            self.seg[ids],
+            offset,
+            self.entry_s[ids],
+            self.time_s,
+            cfg.step_s,
+            cfg.substeps,
+            self._window,
+        )
+        return traj
+
+    def _candidate_pairs(self, traj: Trajectory, scenario: np.ndarray, extra_m: float = 0.0):
+        """Pairs that may come within R_s during the step: mid-step distance below R_s plus
+        the farthest any aircraft strays from its mid-step position (exact bound)."""
+        mid = traj.unit.shape[1] // 2
+        reach = _max_deviation(traj.unit, traj.unit[:, mid : mid + 1])
+        tree = ScenarioTree(traj.unit[:, mid], scenario)
+        return tree.pairs(self.config.separation_m + 2 * reach + extra_m + 1.0)
+
+    def _pair_lost(self, ta: Trajectory, i: np.ndarray, tb: Trajectory, j: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        return separation_lost(
+            ta.unit[i],
+            ta.altitude_m[i],
+            (ta.start_s[i], ta.end_s[i]),
+            tb.unit[j],
+            tb.altitude_m[j],
+            (tb.start_s[j], tb.end_s[j]),
+            self.time_s,
+            cfg.substep_s,
+            cfg.separation_m,
+            cfg.vertical_separation_m if cfg.vertical_rule else None,
+        )
+
+    def _conflicts(self, present: np.ndarray, traj: Trajectory):
+        """Per present aircraft: lost separation during the step; per scenario: pair count."""
+        sc = self.scenario_of[present]
+        i, j = self._candidate_pairs(traj, sc)
+        lost = self._pair_lost(traj, i, traj, j)
+        n = len(present)
+        flag = (np.bincount(i, lost, n) + np.bincount(j, lost, n)) > 0
+        return flag, np.bincount(sc[i[lost]], minlength=self.n_scenarios)
+
+    def _own_terms(self, ids: np.ndarray, traj: Trajectory):
+        """Unweighted (km behind schedule at the step's end, (v − v0)² in (m/s)²) of ``ids``."""
+        flight = self.flight_of[ids]
+        sched = self.routes.scheduled_distance(flight, np.full(len(ids), self.time_s + self.config.step_s))
+        behind_km = np.maximum(sched - traj.dist_m, 0.0) / 1000.0
+        fuel = (traj.mean_speed_mps - self.routes.mean_speed_mps[flight]) ** 2
+        return behind_km, fuel
+
+    def _observe(self, unit: np.ndarray | None = None, alt: np.ndarray | None = None):
+        """Observation of the active aircraft, and how many others are within R_c of each.
+
+        ``unit``/``alt``: their positions when the caller already has them."""
+        cfg = self.config
+        ids = self.active_ids
+        flight, sc = self.flight_of[ids], self.scenario_of[ids]
+        seg, dist = self.seg[ids], self.dist_m[ids]
+        if unit is None:
+            unit, alt = self.routes.position(seg, dist)
+        speed = speed_mps(self.routes, seg, self.offset_mps[ids])
+        kin = Kinematic(unit, alt, self.routes.direction(unit, seg) * speed[:, None], speed)
+        tree = ScenarioTree(unit, sc)
+        obs = observe(
+            ids,
+            sc,
+            flight,
+            kin,
+            self.routes.total_dist_m[flight] - dist,
+            self.time_s - self.routes.scheduled_time(seg, dist),
+            tree,
+            cfg.n_neighbours,
+            cfg.neighbourhood_radius_m,
+            (cfg.geohash_coarse, cfg.geohash_fine),
+        )
+        i, j = tree.pairs(cfg.congestion_radius_m)
+        within = np.bincount(i, minlength=len(ids)) + np.bincount(j, minlength=len(ids))
+        return obs, within
+
+    def _done(self) -> np.ndarray:
+        left = np.bincount(self.scenario_of[self.status == LEFT], minlength=self.n_scenarios)
+        return left == self.n_flights
+
+    def _result(self, obs: Observation, transition: Transition | None, pairs: np.ndarray) -> StepResult:
+        counts = np.bincount(self.scenario_of * 3 + self.status, minlength=3 * self.n_scenarios).reshape(-1, 3)
+        done = counts[:, LEFT] == self.n_flights
+        return StepResult(
+            step=self._step,
+            time_s=self._time_s,
+            observation=obs,
+            transition=transition,
+            waiting=counts[:, WAITING],
+            active=counts[:, ACTIVE],
+            left=counts[:, LEFT],
+            conflict_pairs=pairs,
+            done=done,
+            truncated=~done & (self._step >= self.config.max_steps),
+        )
+
+
+def _head(traj: Trajectory, n: int) -> Trajectory:
+    """The first ``n`` aircraft of a trajectory."""
+    return Trajectory(*(getattr(traj, f)[:n] for f in Trajectory.__dataclass_fields__))
+
+
+def _max_deviation(unit: np.ndarray, ref: np.ndarray) -> float:
+    """Largest distance (m) between samples ``unit`` [N, S+1, 3] and ``ref`` (broadcast)."""
+    if unit.size == 0:
+        return 0.0
+    return float(np.sqrt(np.max(np.sum((unit - ref) ** 2, axis=-1)))) * EARTH_RADIUS_M
+
+
+def _chord(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(a - b, axis=-1) * EARTH_RADIUS_M
+
+
+__all__ = ["Simulator", "StepResult", "Transition", "WAITING", "ACTIVE", "LEFT", "REWARD_TERMS"]
