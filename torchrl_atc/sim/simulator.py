@@ -124,6 +124,8 @@ class Simulator:
         present = np.concatenate((agents, self._entering()))
         traj = self._fly(present, offset[present])
         conflict, pairs_per_scenario = self._conflicts(present, traj)
+        n_a = len(agents)
+        own = self._own_terms(agents, _head(traj, n_a))
 
         self.offset_mps = offset
         self.dist_m[present] = traj.dist_m
@@ -137,11 +139,9 @@ class Simulator:
         stay = ~traj.left
         order = np.argsort(present[stay])  # active_ids order
         obs, within_rc = self._observe(traj.unit[stay, -1][order], traj.altitude_m[stay, -1][order])
-        n_a = len(agents)
         congested = np.zeros(n_a, dtype=bool)
         still = ~traj.left[:n_a]
         congested[still] = within_rc[np.searchsorted(self.active_ids, agents[still])] > self.config.congestion_threshold
-        own = self._own_terms(agents, _head(traj, n_a))
         terms = np.stack((conflict[:n_a], congested, *own), axis=-1) * self._weights()
         transition = Transition(
             ids=agents,

@@ -1,0 +1,182 @@
+"""Simulator physics against values computed by hand (synthetic routes on great circles)."""
+
+import numpy as np
+import pytest
+
+from synthetic import DEG_M, T0, eastbound, northbound, plans
+from torchrl_atc.geodesy import haversine_m
+from torchrl_atc.sim import SimConfig, Simulator
+from torchrl_atc.sim.config import KEEP, SLOW_DOWN, SPEED_UP
+
+V = 230.0  # m/s
+
+
+def run(sim, shifts, policy=lambda obs: np.full(len(obs.ids), KEEP)):
+    """Step until every scenario ends; returns the list of results."""
+    results = [sim.reset(shifts)]
+    while not (results[-1].done | results[-1].truncated).all():
+        results.append(sim.step(policy(results[-1].observation)))
+    return results
+
+
+def test_haversine_known_distances():
+    # one degree of a great circle on a 6,371 km sphere
+    assert haversine_m(0.0, 0.0, 0.0, np.radians(1.0)) == pytest.approx(111_194.93, abs=0.01)
+    assert haversine_m(0.0, 0.0, np.pi / 2, 0.0) == pytest.approx(np.pi / 2 * 6_371_000.0)
+    # Rome Fiumicino -> Milan Malpensa against the spherical law of cosines
+    lat1, lon1, lat2, lon2 = np.radians([41.8003, 12.2389, 45.6306, 8.7281])
+    cosines = 6_371_000.0 * np.arccos(np.sin(lat1) * np.sin(lat2) + np.cos(lat1) * np.cos(lat2) * np.cos(lon2 - lon1))
+    assert haversine_m(lat1, lon1, lat2, lon2) == pytest.approx(cosines, abs=0.01)
+    assert cosines == pytest.approx(510_800, abs=100)  # about 511 km
+
+
+def test_flight_on_schedule_arrives_on_time_and_never_late():
+    # 300 km at 230 m/s: leaves 1304.35 s after entering, i.e. during step 6 (1200..1440 s)
+    sim = Simulator(plans([eastbound(0.0, 5.0, 300.0, V, 0.0)]))
+    res = run(sim, np.zeros((1, 1)))
+    assert len(res) == 7 and res[-1].done.all()
+    assert res[-1].transition.left.all()
+    for r in res[1:]:
+        assert r.transition.delay_km == pytest.approx(0.0, abs=1e-9)
+        assert r.transition.mean_speed_mps == pytest.approx(V, abs=1e-6)
+        assert r.transition.terms[:, 3] == pytest.approx(0.0, abs=1e-12)  # v == v0
+    # distance to go after 2 steps: 300 km - 2*240 s*230 m/s
+    sim.reset(np.zeros((1, 1)))
+    sim.step(np.array([KEEP]))
+    r = sim.step(np.array([KEEP]))
+    assert r.observation.local[0, 5] == pytest.approx(300_000 - 480 * V, abs=0.5)
+    assert r.observation.local[0, 6] == pytest.approx(0.0, abs=1e-3)  # lateness
+
+
+def test_speed_offset_persists_and_is_bounded():
+    cfg = SimConfig()
+    sim = Simulator(plans([eastbound(0.0, 0.0, 2000.0, V, 0.0)]), cfg)
+    r = sim.reset(np.zeros((1, 1)))
+    speeds = []
+    for _ in range(6):
+        r = sim.step(np.array([SPEED_UP]))
+        speeds.append(r.observation.local[0, 2])
+    expected = [V + min(k * cfg.speed_step_mps, cfg.max_speed_offset_mps) for k in range(1, 7)]
+    assert speeds == pytest.approx(expected, abs=1e-4)
+    r = sim.step(np.array([KEEP]))  # the offset persists
+    assert r.observation.local[0, 2] == pytest.approx(V + cfg.max_speed_offset_mps, abs=1e-4)
+    for _ in range(12):
+        r = sim.step(np.array([SLOW_DOWN]))
+    assert r.observation.local[0, 2] == pytest.approx(V - cfg.max_speed_offset_mps, abs=1e-4)
+    # flown distance after 1 + 6 + 1 + 12 = 20 steps: integrate the offsets by hand
+    offsets = [5, 10, 15, 20, 20, 20, 20] + [15, 10, 5, 0, -5, -10, -15, -20, -20, -20, -20, -20]
+    flown = sum((V + o) * 240.0 for o in offsets)
+    assert r.observation.local[0, 5] == pytest.approx(2_000_000 - flown, abs=1.0)
+
+
+def _crossing(miss_m: float, fl_b: float = 350.0):
+    """Eastbound A and northbound B cross (0°, 0°); their closest approach is ``miss_m`` at
+    T0 + 375 s, between the 30 s samples at 360 s and 390 s."""
+    mid = 375.0
+    lag = miss_m * np.sqrt(2.0) / V  # pass times of the crossing differ by this
+    ta, tb = mid - lag / 2, mid + lag / 2
+    a = eastbound(0.0, -ta * V / DEG_M, 400.0, V, 0.0)
+    b = northbound(0.0, -tb * V / DEG_M, 400.0, V, 0.0, fl=fl_b)
+    return plans([a, b])
+
+
+@pytest.mark.parametrize("miss_m, conflict", [(9_000.0, True), (10_500.0, False)])
+def test_conflict_between_samples_is_detected(miss_m, conflict):
+    # With a 9 km miss the pair is inside 10 km only for 26.8 s around 375 s, so the 30 s
+    # samples (360 s, 390 s: 10.1 km apart) and both step instants (240 s, 480 s) miss it.
+    sim = Simulator(_crossing(miss_m))
+    sim.reset(np.zeros((1, 2)))
+    r = sim.step(np.array([KEEP, KEEP]))  # 0..240 s: far apart
+    assert not r.transition.conflict.any()
+    r = sim.step(np.array([KEEP, KEEP]))  # 240..480 s
+    assert r.transition.conflict.tolist() == [conflict, conflict]
+    assert r.conflict_pairs.tolist() == [int(conflict)]
+    if conflict:
+        assert r.transition.terms[:, 0].tolist() == [-1000.0, -1000.0]
+    # both aircraft are well separated at the step instants
+    assert r.observation.neighbours[0, 0, 0] > 10_000.0
+
+
+def test_vertical_rule():
+    crossing_1000ft = _crossing(0.0, fl_b=360.0)
+    sim = Simulator(crossing_1000ft)
+    res = run(sim, np.zeros((1, 2)))
+    assert not any(r.transition.conflict.any() for r in res[1:])
+    sim = Simulator(crossing_1000ft, SimConfig(vertical_rule=False))
+    res = run(sim, np.zeros((1, 2)))
+    assert sum(int(r.transition.conflict.any()) for r in res[1:]) == 1
+    sim = Simulator(_crossing(0.0, fl_b=359.0))  # 900 ft apart: a conflict
+    res = run(sim, np.zeros((1, 2)))
+    assert sum(int(r.transition.conflict.any()) for r in res[1:]) == 1
+
+
+def test_late_entry_delay_and_fuel_terms():
+    # shifted 10 min late: at the end of its first step it has flown 240 s - 0 of schedule...
+    cfg = SimConfig().with_reward("medium")
+    sim = Simulator(plans([eastbound(0.0, 0.0, 500.0, V, 0.0)]), cfg)
+    sim.reset(np.array([[600.0]]))  # enters at T0 + 600 s, the clock starts at T0 + 480 s
+    r = sim.step(np.array([], dtype=np.int64))  # nobody is airborne yet at 480 s
+    assert r.transition.ids.size == 0 and r.active.tolist() == [1]
+    # at 720 s it has flown 120 s, the schedule 720 s: 600 s * 230 m/s = 138 km behind
+    r = sim.step(np.array([SPEED_UP]))
+    assert r.transition.delay_km[0] == pytest.approx(600 * V / 1000 - 240 * 5.0 / 1000, abs=1e-6)
+    assert r.transition.terms[0, 2] == pytest.approx(-1.0 * r.transition.delay_km[0])
+    # mean speed 235 m/s against v0 = 230 m/s: fuel term -0.05 * 5^2
+    assert r.transition.terms[0, 3] == pytest.approx(-0.05 * 25.0, abs=1e-9)
+    assert r.observation.local[0, 6] == pytest.approx(600.0 - 240 * 5.0 / V, abs=1e-3)  # lateness
+
+
+def test_congestion_counts_others_within_radius():
+    # four parallel northbound flights 110 km apart: within 300 km the inner two see 3
+    # others and the outer two see 2 (the farthest is 330 km away)
+    flights = [northbound(lon, 0.0, 1000.0, V, 0.0) for lon in np.arange(4) * 110_000 / DEG_M]
+    cfg = SimConfig(congestion_threshold=2)
+    sim = Simulator(plans(flights), cfg)
+    sim.reset(np.zeros((1, 4)))
+    r = sim.step(np.full(4, KEEP))
+    assert r.transition.congested.tolist() == [False, True, True, False]
+    assert r.transition.terms[:, 1].tolist() == [0.0, -100.0, -100.0, 0.0]
+
+
+def test_neighbour_features_by_hand():
+    # A northbound at lon 0, B northbound 50 km east and 1000 ft higher, same speed
+    flights = [northbound(0.0, 0.0, 1000.0, V, 0.0), northbound(50_000 / DEG_M, 0.0, 1000.0, V, 0.0, fl=360.0)]
+    sim = Simulator(plans(flights))
+    r = sim.reset(np.zeros((1, 2)))
+    nb = r.observation.neighbours
+    assert nb[0, 0].tolist() == pytest.approx([50_000.0, 0.0, 304.8], abs=0.5)
+    assert nb[1, 0].tolist() == pytest.approx([50_000.0, 0.0, -304.8], abs=0.5)
+    # the other neighbour slots are empty: at the radius, not closing, same level
+    assert nb[0, 1:].tolist() == [[1_000_000.0, 0.0, 0.0]] * 3
+    assert r.observation.local[0, 3:5].tolist() == pytest.approx([0.0, 1.0], abs=1e-6)  # heading north
+
+
+def test_geohash_grids_count_neighbouring_cells():
+    from torchrl_atc.sim.geohash import cell_size_deg, grid_counts
+
+    assert cell_size_deg(3) == (1.40625, 1.40625)
+    assert cell_size_deg(4) == (0.17578125, 0.3515625)
+    lat = np.array([0.7, 0.7, 0.7 + 1.40625, -0.7, 0.7])
+    lon = np.array([0.7, 0.8, 0.7, 0.7 + 1.40625, 0.7])
+    sc = np.array([0, 0, 0, 0, 1])  # the last one is alone in its own scenario
+    g = grid_counts(lat, lon, sc, (3,))[:, 0]
+    assert g[0].tolist() == [[0, 1, 0], [0, 1, 0], [0, 0, 1]]
+    assert g[4].sum() == 0
+
+
+def test_horizon_cap_truncates_and_keeps_aircraft():
+    sim = Simulator(plans([eastbound(0.0, 0.0, 3000.0, V, 0.0)]), SimConfig(max_steps=3))
+    res = run(sim, np.zeros((1, 1)))
+    assert len(res) == 4 and res[-1].truncated.all() and not res[-1].done.any()
+    assert res[-1].active.tolist() == [1]
+    with pytest.raises(RuntimeError, match="reset"):
+        sim.step(np.array([KEEP]))
+
+
+def test_bad_actions_are_refused():
+    sim = Simulator(plans([eastbound(0.0, 0.0, 300.0, V, 0.0)]))
+    sim.reset(np.zeros((1, 1)))
+    with pytest.raises(ValueError, match="one per agent"):
+        sim.step(np.array([KEEP, KEEP]))
+    with pytest.raises(ValueError, match="0 \\(slow down\\)"):
+        sim.step(np.array([3]))
