@@ -54,6 +54,44 @@ class FlightPlans:
         if n_f and np.any(np.diff(self.offsets) < 2):
             raise ValueError("every flight needs at least 2 points")
 
+    @classmethod
+    def from_points(cls, *, flight_id, callsign, aircraft_type, offsets, lat_deg, lon_deg, altitude_m, time_s,
+                    source: str = "", dropped: dict[str, int] | None = None) -> "FlightPlans":
+        """Plans from a reader's raw CSR points, cleaned the way every reader must clean them.
+
+        Times must not decrease within a flight (readers check or repair that first). A point
+        whose time equals the previous point's in the same flight would make a zero-duration
+        segment, which has no speed: it is merged into that previous point (the first one is
+        kept), and ``dropped["repeated_time_points"]`` counts such points (points, not
+        flights). Flights then left with fewer than 2 points are dropped and counted in
+        ``dropped["too_few_points"]``. Both keys are always present.
+        """
+        offsets = np.asarray(offsets, dtype=np.int64)
+        time_s = np.asarray(time_s, dtype=np.float64)
+        n_points = len(time_s)
+        flight_of_point = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+        keep = np.ones(n_points, dtype=bool)
+        keep[1:] = (time_s[1:] != time_s[:-1]) | (flight_of_point[1:] != flight_of_point[:-1])
+        n_repeated = n_points - int(np.count_nonzero(keep))
+        lengths = np.bincount(flight_of_point[keep], minlength=len(offsets) - 1)
+        long_enough = lengths >= 2
+        keep &= long_enough[flight_of_point]
+        dropped = dict(dropped or {})
+        dropped["repeated_time_points"] = dropped.get("repeated_time_points", 0) + n_repeated
+        dropped["too_few_points"] = dropped.get("too_few_points", 0) + int(np.count_nonzero(~long_enough))
+        return cls(
+            flight_id=np.asarray(flight_id)[long_enough],
+            callsign=np.asarray(callsign)[long_enough],
+            aircraft_type=np.asarray(aircraft_type)[long_enough],
+            offsets=np.concatenate(([0], np.cumsum(lengths[long_enough]))).astype(np.int64),
+            lat_deg=np.asarray(lat_deg, dtype=np.float64)[keep],
+            lon_deg=np.asarray(lon_deg, dtype=np.float64)[keep],
+            altitude_m=np.asarray(altitude_m, dtype=np.float64)[keep],
+            time_s=time_s[keep],
+            source=source,
+            dropped=dropped,
+        )
+
     @property
     def n_flights(self) -> int:
         return len(self.flight_id)

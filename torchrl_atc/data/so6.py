@@ -1,0 +1,382 @@
+"""Reader for Eurocontrol DDR "so6" segment files (plain ``.so6`` or 7-zipped ``.so6.7z``).
+
+An so6 file has one row per flight segment, 20 space-separated columns (:data:`COLUMNS`):
+times ``HHMMSS`` and dates ``YYMMDD`` (UTC), flight levels (hundreds of feet) and
+latitudes/longitudes in arc-minutes. Rows are grouped by ``flight_id`` and ordered by
+``sequence``, file order breaking ties (the sample day has ``sequence`` 0 throughout, each
+flight's rows contiguous and in flying order). A flight's points are the begin point of
+every segment plus the end point of its last one: a flight's segments are contiguous.
+
+Cleaning, in this order, vectorised over the whole day:
+
+1. Midnight: a clock time earlier than the previous point's of the same flight is a
+   midnight crossing the date columns missed (the sample dates every row 180101) when the
+   segment it ends then lasts at most :data:`MAX_MIDNIGHT_GAP_S`; that point and the later
+   ones move a day on. Any other backwards step is a stale position from another time of
+   day, and its flight is dropped (``time_backwards``).
+2. Position spikes: the sample has single points displaced by hundreds of km, flown "in"
+   10 s. A point whose segments in and out are both faster than :data:`MAX_SPEED_MPS`
+   while its neighbours are joined at a plausible speed, or a first/last point whose only
+   segment is that fast, is removed (``position_spike_points``, a count of points); a
+   flight still holding a segment that fast is dropped (``implausible_speed``).
+3. Altitude: a running median of ``median_kernel`` points along each flight's flight
+   levels (edges replicated) removes one-point spikes such as FL344→83→344.
+4. Region and en-route floor: every segment is cut to its part inside the box and at or
+   above ``floor_fl``, interpolating latitude, longitude, altitude and time linearly along
+   it (exact for the box, whose edges are lines of constant latitude or longitude; at most
+   about 0.3 % off a great circle over a few hundred km). A flight that leaves and
+   re-enters becomes several flights, the k-th part (k >= 2) with id ``FLIGHT_ID#k``.
+   ``outside_region`` counts flights with no part in the box, ``below_floor`` those in it
+   only below the floor.
+5. Degenerate parts: ``zero_duration`` (first and last times equal), then repeated times
+   merged and flights under 2 points dropped (:meth:`FlightPlans.from_points`).
+
+Every reason is a key of ``FlightPlans.dropped``, present even when its count is 0.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+
+import numpy as np
+
+from torchrl_atc.data.errors import DataFormatError
+from torchrl_atc.data.flightplan import FlightPlans
+from torchrl_atc.data.regions import EVERYWHERE, Box, region as as_region
+from torchrl_atc.geodesy import FLIGHT_LEVEL_M, haversine_m
+
+COLUMNS = (
+    "segment_id", "origin", "destination", "aircraft_type", "t_begin", "t_end", "fl_begin", "fl_end",
+    "status", "callsign", "date_begin", "date_end", "lat_begin", "lon_begin", "lat_end", "lon_end",
+    "flight_id", "sequence", "length", "parity",
+)
+_COL = {name: i for i, name in enumerate(COLUMNS)}
+# Numeric columns and their types; all are checked, so a row shifted by a missing or extra
+# token is caught even where the count of tokens in the file adds up.
+_NUMERIC = {
+    "t_begin": np.int64, "t_end": np.int64, "fl_begin": np.float64, "fl_end": np.float64, "status": np.int64,
+    "date_begin": np.int64, "date_end": np.int64, "lat_begin": np.float64, "lon_begin": np.float64,
+    "lat_end": np.float64, "lon_end": np.float64, "sequence": np.int64, "length": np.float64, "parity": np.int64,
+}
+_TEXT = ("aircraft_type", "callsign", "flight_id")
+DAY_S = 86_400.0
+MAX_MIDNIGHT_GAP_S = 6 * 3600.0  # longest segment a midnight crossing may leave (the sample's: <= 3 h)
+MAX_SPEED_MPS = 1000.0  # ground speed no airliner reaches; teleports in the sample are 10^4 m/s
+
+
+def read_so6(path: str | Path, region: "Box | str | None" = None, floor_fl: float | None = 245,
+             median_kernel: int = 3) -> FlightPlans:
+    """The flights of an so6 file, cleaned and cut to a region and to the en-route airspace.
+
+    Args:
+        path: a ``.so6`` text file or a ``.so6.7z`` archive holding one.
+        region: a :class:`Box`, a region name (``italy``, ``iberia``, ``europe``) or
+            ``box:LAT_MIN,LAT_MAX,LON_MIN,LON_MAX``; None keeps everywhere.
+        floor_fl: keep only the part at or above this flight level (hundreds of feet); None
+            keeps climbs and descents.
+        median_kernel: odd window (points) of the altitude median filter; 1 disables it.
+
+    Raises:
+        DataFormatError: a row has the wrong number of columns, a field is not a number, a
+            time or date is invalid, or a latitude/longitude is out of range.
+    """
+    path = Path(path)
+    if median_kernel < 1 or median_kernel % 2 == 0:
+        raise ValueError(f"median_kernel must be a positive odd number of points, got {median_kernel}")
+    box = EVERYWHERE if region is None else as_region(region)
+    source = f"so6 {path.name} {'everywhere' if box.is_everything else box}"
+    source += f" >= FL{floor_fl:g}" if floor_fl is not None else " all levels"
+    return _build(_parse(path, _read_bytes(path)), box, floor_fl, median_kernel, source)
+
+
+# --- parsing -------------------------------------------------------------------------------
+
+
+def _read_bytes(path: Path) -> bytes:
+    """The text of a plain ``.so6`` file or of the single file inside a ``.so6.7z``."""
+    if path.suffix != ".7z":
+        return path.read_bytes()
+    import py7zr
+    from py7zr.io import BytesIOFactory
+
+    with py7zr.SevenZipFile(path) as archive:
+        members = [m for m in archive.list() if not m.is_directory]
+        if len(members) != 1:
+            raise DataFormatError(path, 1, None, f"expected one .so6 file in the archive, found {len(members)}")
+        member = members[0]
+        factory = BytesIOFactory(limit=member.uncompressed + 1)
+        archive.extractall(factory=factory)
+    buffer = factory.get(member.filename)
+    buffer.seek(0)
+    return buffer.read()
+
+
+def _parse(path: Path, raw: bytes) -> dict[str, np.ndarray]:
+    """[N] arrays of the rows: the used columns converted (times in seconds since the epoch,
+    angles in degrees), plus ``line``, each row's 1-based line number.
+
+    The text is split once into tokens and each column converted by numpy; only when that
+    fails does a slower pass find the line and field to blame.
+    """
+    lines = raw.split(b"\n")
+    line_no = np.flatnonzero(np.fromiter((bool(ln.strip()) for ln in lines), bool, len(lines))) + 1
+    tokens = raw.split()
+    width = len(COLUMNS)
+    if len(tokens) != width * len(line_no):
+        _check_column_counts(path, lines)
+    cols: dict[str, np.ndarray] = {"line": line_no}
+    for name, dtype in _NUMERIC.items():
+        text = np.array(tokens[_COL[name]::width])
+        try:
+            cols[name] = text.astype(dtype)
+        except ValueError:
+            _check_column_counts(path, lines)
+            _raise_not_a_number(path, name, text, line_no, dtype)
+    for name in _TEXT:
+        cols[name] = np.array(tokens[_COL[name]::width])  # bytes; decoded per flight, not per row
+    for name in ("lat_begin", "lon_begin", "lat_end", "lon_end"):
+        limit = 90.0 if name.startswith("lat") else 180.0
+        cols[name] = cols[name] / 60.0
+        bad = np.flatnonzero(~(np.abs(cols[name]) <= limit))
+        if len(bad):
+            v = cols[name][bad[0]]
+            raise DataFormatError(path, line_no[bad[0]], name, f"{v * 60:g} arc-minutes = {v:g} degrees, outside [-{limit:g}, {limit:g}]")
+    for when in ("begin", "end"):
+        cols[f"t_{when}"] = (_utc_midnight_s(path, f"date_{when}", cols[f"date_{when}"], line_no)
+                             + _seconds_of_day(path, f"t_{when}", cols[f"t_{when}"], line_no))
+    return cols
+
+
+def _check_column_counts(path: Path, lines: list[bytes]) -> None:
+    """Raise for the first non-blank line that does not have the so6 columns."""
+    for i, ln in enumerate(lines):
+        n = len(ln.split())
+        if n and n != len(COLUMNS):
+            raise DataFormatError(path, i + 1, None, f"{n} columns, an so6 row has {len(COLUMNS)}")
+
+
+def _raise_not_a_number(path: Path, name: str, text: np.ndarray, line_no: np.ndarray, dtype) -> None:
+    """Raise for the first entry of a numeric column that does not parse."""
+    convert = int if dtype is np.int64 else float
+    for row, token in enumerate(text):
+        try:
+            convert(token)
+        except ValueError:
+            raise DataFormatError(path, line_no[row], name, f"{token.decode(errors='replace')!r} is not a number") from None
+    raise DataFormatError(path, line_no[0], name, "does not convert to numbers")
+
+
+def _seconds_of_day(path: Path, name: str, hhmmss: np.ndarray, line_no: np.ndarray) -> np.ndarray:
+    """[N] float64 seconds since midnight of ``HHMMSS`` integers, checked."""
+    h, m, s = hhmmss // 10_000, hhmmss // 100 % 100, hhmmss % 100
+    bad = np.flatnonzero((hhmmss < 0) | (h > 23) | (m > 59) | (s > 59))
+    if len(bad):
+        raise DataFormatError(path, line_no[bad[0]], name, f"{hhmmss[bad[0]]:06d} is not a time HHMMSS")
+    return (h * 3600 + m * 60 + s).astype(np.float64)
+
+
+def _utc_midnight_s(path: Path, name: str, yymmdd: np.ndarray, line_no: np.ndarray) -> np.ndarray:
+    """[N] float64 seconds since the Unix epoch of the UTC midnight starting ``YYMMDD`` (20YY)."""
+    values, inverse = np.unique(yymmdd, return_inverse=True)
+    seconds = np.empty(len(values))
+    for k, v in enumerate(values.tolist()):
+        try:
+            seconds[k] = dt.datetime(2000 + v // 10_000, v // 100 % 100, v % 100, tzinfo=dt.timezone.utc).timestamp()
+        except ValueError:
+            raise DataFormatError(path, line_no[np.argmax(inverse == k)], name, f"{v:06d} is not a date YYMMDD") from None
+    return seconds[inverse.ravel()]
+
+
+# --- flights -------------------------------------------------------------------------------
+
+
+def _build(cols: dict[str, np.ndarray], box: Box, floor_fl: float | None, median_kernel: int, source: str) -> FlightPlans:
+    """Flights from the parsed rows: group, order, clean, cut (see the module docstring)."""
+    ids, first_row, flight_of_row = np.unique(cols["flight_id"], return_index=True, return_inverse=True)
+    by_appearance = np.argsort(first_row, kind="stable")
+    rank = np.empty_like(by_appearance)
+    rank[by_appearance] = np.arange(len(ids))
+    flight_of_row = rank[flight_of_row.ravel()]
+    head = first_row[by_appearance]  # each flight's first row, flights in order of appearance
+    order = np.lexsort((np.arange(len(flight_of_row)), cols["sequence"], flight_of_row))
+
+    # Points: each segment's begin, then the last segment's end, flight after flight.
+    flight = np.concatenate((flight_of_row[order], np.arange(len(ids))))
+    is_end = np.concatenate((np.zeros(len(order), bool), np.ones(len(ids), bool)))
+    last_row = order[np.searchsorted(flight_of_row[order], np.arange(len(ids)), side="right") - 1]
+    rows = np.concatenate((order, last_row))
+    by = np.lexsort((is_end, flight))  # stable: begins in order, then the end
+    flight, is_end, rows = flight[by], is_end[by], rows[by]
+    pts = {"flight": flight}
+    for name in ("lat", "lon", "fl", "t"):
+        pts[name] = np.where(is_end, cols[f"{name}_end"][rows], cols[f"{name}_begin"][rows])
+
+    dropped: dict[str, int] = {}
+    pts, dropped["time_backwards"] = _repair_midnight(pts)
+    pts, dropped["position_spike_points"], dropped["implausible_speed"] = _remove_position_spikes(pts)
+    if median_kernel > 1:
+        pts["fl"] = _running_median(pts["fl"], pts["flight"], median_kernel)
+    parts, part_flight, part_rank, counts = _cut(pts, box, floor_fl, n_flights=len(ids))
+    dropped.update(counts)
+
+    offsets = np.searchsorted(parts["part"], np.arange(len(part_flight) + 1))
+    zero = parts["t"][offsets[:-1]] == parts["t"][offsets[1:] - 1]
+    dropped["zero_duration"] = int(np.count_nonzero(zero))
+    keep = ~zero
+    keep_point = keep[parts["part"]]
+    suffix = np.where(part_rank == 0, "", np.char.add("#", (part_rank + 1).astype(str)))
+    def text(values: np.ndarray) -> np.ndarray:
+        return np.char.decode(values[part_flight][keep], "utf-8", "replace").astype(str)
+
+    return FlightPlans.from_points(
+        flight_id=np.char.add(text(ids[by_appearance]), suffix[keep]),
+        callsign=text(cols["callsign"][head]),
+        aircraft_type=text(cols["aircraft_type"][head]),
+        offsets=np.concatenate(([0], np.cumsum(np.diff(offsets)[keep]))),
+        lat_deg=parts["lat"][keep_point],
+        lon_deg=parts["lon"][keep_point],
+        altitude_m=parts["fl"][keep_point] * FLIGHT_LEVEL_M,
+        time_s=parts["t"][keep_point],
+        source=source,
+        dropped=dropped,
+    )
+
+
+def _same_as_previous(label: np.ndarray) -> np.ndarray:
+    """[P] True where point p - 1 belongs to the same flight (or part) as point p."""
+    same = np.zeros(len(label), dtype=bool)
+    same[1:] = label[1:] == label[:-1]
+    return same
+
+
+def _select(pts: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
+    return {name: values[keep] for name, values in pts.items()}
+
+
+def _repair_midnight(pts: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
+    """Points with midnight crossings moved a day on, less flights whose clock runs backwards."""
+    t, flight = pts["t"], pts["flight"]
+    same = _same_as_previous(flight)
+    step = np.zeros(len(t))
+    step[1:] = t[1:] - t[:-1]
+    back = same & (step < 0)
+    crossing = back & (step + DAY_S <= MAX_MIDNIGHT_GAP_S)
+    days = np.cumsum(crossing)
+    days -= days[np.searchsorted(flight, flight)]  # per flight: crossings up to and including p
+    bad = np.unique(flight[back & ~crossing])
+    out = dict(pts, t=t + DAY_S * days)
+    return _select(out, ~np.isin(flight, bad)), len(bad)
+
+
+def _segment_speeds(pts: dict[str, np.ndarray], a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Ground speed (m/s) from point a to point b (inf for a jump in no time, NaN for none)."""
+    lat, lon = np.radians(pts["lat"]), np.radians(pts["lon"])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return haversine_m(lat[a], lon[a], lat[b], lon[b]) / (pts["t"][b] - pts["t"][a])
+
+
+def _remove_position_spikes(pts: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int, int]:
+    """Points less single-point position spikes, less flights still flying impossibly fast.
+
+    Returns the points, the number of points removed and the number of flights dropped.
+    """
+    flight = pts["flight"]
+    n = len(flight)
+    same = _same_as_previous(flight)
+    fast_in = np.zeros(n, dtype=bool)  # the segment ending at p is impossibly fast
+    i = np.flatnonzero(same)
+    fast_in[i] = _segment_speeds(pts, i - 1, i) > MAX_SPEED_MPS
+    fast_out = np.append(fast_in[1:], False)
+    has_prev, has_next = same, np.append(same[1:], False)
+    bridge_ok = np.zeros(n, dtype=bool)
+    j = np.flatnonzero(has_prev & has_next)
+    bridge_ok[j] = _segment_speeds(pts, j - 1, j + 1) <= MAX_SPEED_MPS
+    ok_in = same & ~fast_in  # the segment ending at p exists and is plausible
+    ok_after_next = np.append(ok_in[2:], [False, False])
+    ok_before_prev = np.insert(ok_in[:-1], 0, False)
+    spike = ((fast_in & fast_out & bridge_ok)
+             | (~has_prev & fast_out & ok_after_next)  # a first point; the flight goes on plausibly
+             | (~has_next & fast_in & ok_before_prev))  # a last point
+    pts = _select(pts, ~spike)
+    same = _same_as_previous(pts["flight"])
+    i = np.flatnonzero(same)
+    bad = np.unique(pts["flight"][i[_segment_speeds(pts, i - 1, i) > MAX_SPEED_MPS]])
+    return _select(pts, ~np.isin(pts["flight"], bad)), int(np.count_nonzero(spike)), len(bad)
+
+
+def _running_median(values: np.ndarray, label: np.ndarray, kernel: int) -> np.ndarray:
+    """Median of ``kernel`` consecutive points of the same flight (edges replicated)."""
+    first = np.searchsorted(label, label, side="left")
+    last = np.searchsorted(label, label, side="right") - 1
+    half = kernel // 2
+    window = np.arange(len(values))[:, None] + np.arange(-half, half + 1)[None, :]
+    return np.median(values[np.clip(window, first[:, None], last[:, None])], axis=1)
+
+
+def _clip_halfline(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter interval [lo, hi] within [0, 1] where ``a + s * b >= 0`` (empty when lo >= hi)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = -a / b
+    never = (b == 0) & (a < 0)
+    lo = np.where(b > 0, np.maximum(root, 0.0), np.where(never, 1.0, 0.0))
+    hi = np.where(b < 0, np.minimum(root, 1.0), np.where(never, 0.0, 1.0))
+    return lo, hi
+
+
+def _clip_box(lat0, lon0, lat1, lon1, box: Box) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter interval [lo, hi] of each segment (linear in lat/lon) inside the box."""
+    lo, hi = np.zeros(len(lat0)), np.ones(len(lat0))
+    dlat, dlon = lat1 - lat0, lon1 - lon0
+    for a, b in ((lat0 - box.lat_min, dlat), (box.lat_max - lat0, -dlat), (lon0 - box.lon_min, dlon), (box.lon_max - lon0, -dlon)):
+        l, h = _clip_halfline(a, b)
+        lo, hi = np.maximum(lo, l), np.minimum(hi, h)
+    return lo, hi
+
+
+def _cut(pts: dict[str, np.ndarray], box: Box, floor_fl: float | None, n_flights: int):
+    """The parts of the flights inside the box and at or above the floor.
+
+    Returns ``parts`` (point arrays lat, lon, fl, t and ``part``, the part of each point),
+    ``part_flight`` (the flight of each part), ``part_rank`` (0 for a flight's first part,
+    1 for its second...) and the counts ``outside_region`` and ``below_floor``.
+    """
+    flight = pts["flight"]
+    a = np.flatnonzero(np.append(_same_as_previous(flight)[1:], False))  # segment a -> a + 1
+    b = a + 1
+    lo, hi = _clip_box(pts["lat"][a], pts["lon"][a], pts["lat"][b], pts["lon"][b], box)
+    in_box = lo < hi
+    if floor_fl is not None:
+        lo_fl, hi_fl = _clip_halfline(pts["fl"][a] - floor_fl, pts["fl"][b] - pts["fl"][a])
+        lo, hi = np.maximum(lo, lo_fl), np.minimum(hi, hi_fl)
+    kept = lo < hi
+    present = np.zeros(n_flights, bool)
+    present[np.unique(flight)] = True
+    touches_box = np.zeros(n_flights, bool)
+    touches_box[flight[a[in_box]]] = True
+    has_part = np.zeros(n_flights, bool)
+    has_part[flight[a[kept]]] = True
+    counts = {"outside_region": int(np.count_nonzero(present & ~touches_box)),
+              "below_floor": int(np.count_nonzero(touches_box & ~has_part))}
+
+    # A part is a run of kept segments joined end (s = 1) to start (s = 0).
+    k = np.flatnonzero(kept)
+    a, b, lo, hi = a[k], b[k], lo[k], hi[k]
+    joins = np.zeros(len(k), dtype=bool)
+    joins[1:] = (b[:-1] == a[1:]) & (hi[:-1] == 1.0) & (lo[1:] == 0.0)
+    part_of_seg = np.cumsum(~joins) - 1
+    part_first = np.flatnonzero(~joins)
+    part_last = np.append(part_first[1:], len(k)) - 1
+    part_flight = flight[a[part_first]]
+    part_rank = np.arange(len(part_first)) - np.searchsorted(part_flight, part_flight)
+
+    # Each kept segment gives its (cut) start; a part's last segment also its (cut) end.
+    seg = np.concatenate((np.arange(len(k)), part_last))
+    at_end = np.concatenate((np.zeros(len(k), bool), np.ones(len(part_last), bool)))
+    by = np.lexsort((at_end, seg))
+    seg, at_end = seg[by], at_end[by]
+    s = np.where(at_end, hi[seg], lo[seg])
+    parts = {name: (1.0 - s) * pts[name][a[seg]] + s * pts[name][b[seg]] for name in ("lat", "lon", "fl", "t")}
+    parts["t"] = np.clip(parts["t"], pts["t"][a[seg]], pts["t"][b[seg]])  # rounding must not reorder times
+    parts["part"] = part_of_seg[seg]
+    return parts, part_flight, part_rank, counts
