@@ -48,3 +48,7 @@ class DataFormatError(ValueError):
 def _rebuild(path, line, field, reason, point):
     """Unpickle a :class:`DataFormatError` (its constructor takes more than ``args``)."""
     return DataFormatError(path, line, field, reason, point=point)
+
+
+class MissingDataError(FileNotFoundError):
+    """A data file a source needs is not where it is expected (``torchrl-atc data fetch``)."""
