@@ -26,24 +26,20 @@ def grid_counts(lat_deg: np.ndarray, lon_deg: np.ndarray, scenario: np.ndarray, 
     the northern row, column 0 the western column). One sort serves every precision."""
     if max(precisions) > 6:
         raise ValueError("geohash precisions above 6 (cells under 1 km) are not supported")
-    n = len(lat_deg)
-    keys = []
-    for level, precision in enumerate(precisions):
-        bits = 5 * precision
-        lat_bits, lon_bits = bits // 2, bits - bits // 2
-        n_lon = 2**lon_bits
-        row = np.floor((lat_deg + 90.0) / 180.0 * 2**lat_bits).astype(np.int64)
-        col = np.floor((lon_deg + 180.0) / 360.0 * n_lon).astype(np.int64)
-        rows = row[:, None] + _OFFSETS[None, :, 0]
-        cols = (col[:, None] + _OFFSETS[None, :, 1]) % n_lon
-        # rows beyond a pole get a row index no aircraft has
-        rows = np.where((rows >= 0) & (rows < 2**lat_bits), rows, 2**16 - 1)
-        keys.append(((level * 2**24 + scenario[:, None]) * 2**16 + rows) * 2**16 + cols)
-    keys = np.stack(keys, axis=1)  # [N, L, 9]
-    if n == 0:
-        return np.zeros((0, len(precisions), 3, 3), dtype=np.int64)
-    cells, counts = np.unique(keys[:, :, 4], return_counts=True)
-    pos = np.minimum(np.searchsorted(cells, keys), len(cells) - 1)
-    found = np.where(cells[pos] == keys, counts[pos], 0)
-    found[:, :, 4] -= 1  # the aircraft itself
-    return found.reshape(n, len(precisions), 3, 3)
+    n, n_levels = len(lat_deg), len(precisions)
+    bits = 5 * np.asarray(precisions)[:, None]
+    n_lat, n_lon = 2 ** (bits // 2), 2 ** (bits - bits // 2)  # [L, 1] cells around the globe
+    row = np.floor((lat_deg + 90.0) * (n_lat / 180.0)).astype(np.int64)  # [L, N]
+    col = np.floor((lon_deg + 180.0) * (n_lon / 360.0)).astype(np.int64)
+    tag = (np.arange(n_levels)[:, None] * 2**24 + scenario) * 2**32  # level and scenario bits
+    centre = tag + row * 2**16 + col
+    rows = row[..., None] + _OFFSETS[:, 0]  # [L, N, 9]
+    cols = (col[..., None] + _OFFSETS[:, 1]) % n_lon[..., None]
+    # rows beyond a pole get a row index no aircraft has
+    rows = np.where((rows >= 0) & (rows < n_lat[..., None]), rows, 2**16 - 1)
+    keys = tag[..., None] + rows * 2**16 + cols
+    cells = np.sort(centre.ravel())
+    # the count of a cell is the number of sorted centre keys equal to it
+    found = np.searchsorted(cells, keys, side="right") - np.searchsorted(cells, keys, side="left")
+    found[..., 4] -= 1  # the aircraft itself
+    return found.transpose(1, 0, 2).reshape(n, n_levels, 3, 3)

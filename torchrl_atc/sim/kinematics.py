@@ -10,7 +10,8 @@ the step), so no Python loop runs over aircraft or over points.
 Before an aircraft enters, and after it leaves, its samples are extrapolated along its
 first / last segment at its speed there: relative motion stays linear inside every
 sub-interval, and the conflict test then clips to the instants the aircraft is actually
-airborne (:attr:`Trajectory.start_s`, :attr:`Trajectory.end_s`).
+airborne (:attr:`Trajectory.start_s`, :attr:`Trajectory.end_s`). Altitude is linear in
+distance along each segment.
 """
 
 from __future__ import annotations
@@ -27,20 +28,29 @@ MIN_SPEED_MPS = 10.0
 
 @dataclass
 class Trajectory:
-    """Samples of N aircraft over one step: instants ``t0 + j·substep_s``, j = 0..S.
+    """N aircraft over one step, sampled at ``t0 + j·substep_s``, j = 0..S.
+
+    Positions along the route (``seg``/``dist`` per sample) are exact for every sample;
+    the positions on the sphere are computed only where needed: at the step's middle and
+    end for everyone, at every sample for the pairs a conflict test looks at
+    (:meth:`sample_units`).
 
     Attributes:
-        unit: [N, S+1, 3] positions as unit vectors.
+        sample_seg, sample_dist_m: [N, S+1] segment and route distance at each sample
+            (extrapolated before entry / after exit).
         altitude_m: [N, S+1].
         start_s, end_s: [N] the part of the step during which the aircraft is airborne.
         dist_m: [N] route distance at the end of the step (clipped to the route length).
         seg: [N] segment at the end of the step.
         left: [N] the aircraft reached its last point during the step.
         mean_speed_mps: [N] distance flown over time airborne during the step (the
-            scheduled-time speed for an aircraft airborne for no time at all).
+            current speed for an aircraft airborne for no time at all).
+        max_speed_mps: the fastest any of them flies during the step.
     """
 
-    unit: np.ndarray
+    routes: Routes
+    sample_seg: np.ndarray
+    sample_dist_m: np.ndarray
     altitude_m: np.ndarray
     start_s: np.ndarray
     end_s: np.ndarray
@@ -48,6 +58,30 @@ class Trajectory:
     seg: np.ndarray
     left: np.ndarray
     mean_speed_mps: np.ndarray
+    max_speed_mps: float
+
+    def __len__(self) -> int:
+        return len(self.dist_m)
+
+    def head(self, n: int) -> "Trajectory":
+        """The first ``n`` aircraft."""
+        return Trajectory(
+            self.routes, *(getattr(self, f)[:n] for f in _PER_AIRCRAFT), max_speed_mps=self.max_speed_mps
+        )
+
+    def unit_at(self, sample: int) -> np.ndarray:
+        """[N, 3] positions (unit vectors) of everyone at one sample."""
+        return self.routes.position(self.sample_seg[:, sample], self.sample_dist_m[:, sample])[0]
+
+    def sample_units(self, rows: np.ndarray) -> np.ndarray:
+        """[M, S+1, 3] positions at every sample of the aircraft ``rows``."""
+        seg, dist = self.sample_seg[rows], self.sample_dist_m[rows]
+        return self.routes.position(seg.ravel(), dist.ravel())[0].reshape(*seg.shape, 3)
+
+
+_PER_AIRCRAFT = (
+    "sample_seg", "sample_dist_m", "altitude_m", "start_s", "end_s", "dist_m", "seg", "left", "mean_speed_mps",
+)
 
 
 def speed_mps(routes: Routes, seg: np.ndarray, offset_mps: np.ndarray) -> np.ndarray:
@@ -102,24 +136,27 @@ def fly(
     base = np.where(exited, routes.cum_dist_m[seg_j + 1], np.where(w > 0, routes.cum_dist_m[seg_j], dist_m[:, None]))
     d_j = base + v[rows, w] * (elapsed - reach_prev)
 
-    unit, alt = routes.position(seg_j.ravel(), d_j.ravel())
+    frac = np.minimum(np.maximum(routes.fraction(seg_j, d_j), 0.0), 1.0)
+    alt = routes.altitude_m[seg_j] + frac * (routes.altitude_m[seg_j + 1] - routes.altitude_m[seg_j])
     exit_s = start + reach[np.arange(n), n_valid - 1]
     t1 = t0_s + step_s
     left = exit_s <= t1 + 1e-6  # whole-second schedules end on grid instants; ignore rounding
     end = np.minimum(exit_s, t1)
-    total = routes.total_dist_m[flight]
-    dist_end = np.minimum(d_j[:, -1], total)
+    dist_end = np.minimum(d_j[:, -1], routes.total_dist_m[flight])
     airborne = end - start
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean_speed = np.where(airborne > 0, (dist_end - dist_m) / airborne, speed_mps(routes, seg, offset_mps))
+    current = speed_mps(routes, seg, offset_mps)
+    mean_speed = np.where(airborne > 0, (dist_end - dist_m) / np.where(airborne > 0, airborne, 1.0), current)
     traj = Trajectory(
-        unit=unit.reshape(n, substeps + 1, 3),
-        altitude_m=alt.reshape(n, substeps + 1),
+        routes=routes,
+        sample_seg=seg_j,
+        sample_dist_m=d_j,
+        altitude_m=alt,
         start_s=start,
         end_s=end,
         dist_m=dist_end,
         seg=seg_j[:, -1],
         left=left,
         mean_speed_mps=mean_speed,
+        max_speed_mps=float(np.max(np.where(valid, v, 0.0), initial=0.0)),
     )
     return traj, int(np.max(w[:, -1], initial=0)) + 2

@@ -78,20 +78,21 @@ def observe(
     v_east = cos_lon * vy - sin_lon * vx
     v_north = cos_lat * vz - sin_lat * (cos_lon * vx + sin_lon * vy)
     speed = np.maximum(np.hypot(v_east, v_north), 1e-9)
-    local = np.stack((lat, lon, kin.speed_mps, v_east / speed, v_north / speed, distance_to_go_m, lateness_s), axis=-1)
+    local = np.empty((len(ids), len(LOCAL_FEATURES)), dtype=np.float32)
+    for column, values in enumerate((lat, lon, kin.speed_mps, v_east / speed, v_north / speed, distance_to_go_m, lateness_s)):
+        local[:, column] = values
 
     idx, dist = tree.nearest(n_neighbours, neighbourhood_radius_m)
     found = idx >= 0
     j = np.where(found, idx, 0)
     rel_pos = tree.xyz[j] - tree.xyz[:, None, :]  # same scenario, so the offsets cancel
     rel_vel = kin.velocity_mps[j] - kin.velocity_mps[:, None, :]
-    norm = np.maximum(np.linalg.norm(rel_pos, axis=-1), 1e-9)
+    norm = np.maximum(np.sqrt(np.einsum("ikd,ikd->ik", rel_pos, rel_pos)), 1e-9)
     rate = np.einsum("ikd,ikd->ik", rel_pos, rel_vel) / norm
-    dalt = kin.altitude_m[j] - kin.altitude_m[:, None]
-    neighbours = np.stack(
-        (np.where(found, dist, neighbourhood_radius_m), np.where(found, rate, 0.0), np.where(found, dalt, 0.0)),
-        axis=-1,
-    )
+    neighbours = np.empty((len(ids), n_neighbours, len(NEIGHBOUR_FEATURES)), dtype=np.float32)
+    neighbours[..., 0] = np.where(found, dist, neighbourhood_radius_m)
+    neighbours[..., 1] = np.where(found, rate, 0.0)
+    neighbours[..., 2] = np.where(found, kin.altitude_m[j] - kin.altitude_m[:, None], 0.0)
 
     lat_deg, lon_deg = np.degrees(lat), np.degrees(lon)
     grids = grid_counts(lat_deg, lon_deg, scenario, geohash_precisions)
@@ -99,7 +100,7 @@ def observe(
         ids=ids,
         scenario=scenario,
         flight=flight,
-        local=local.astype(np.float32),
-        neighbours=neighbours.astype(np.float32),
+        local=local,
+        neighbours=neighbours,
         grids=grids.astype(np.float32),
     )

@@ -20,7 +20,8 @@ from scipy.spatial import cKDTree
 from torchrl_atc.geodesy import EARTH_RADIUS_M
 
 _SCENARIO_GAP_M = 4.0 * EARTH_RADIUS_M
-_VERTICAL_EPS_M = 1e-6  # flight levels 1000 ft apart are separated despite rounding
+VERTICAL_EPS_M = 1e-6
+"""Flight levels exactly 1000 ft apart count as separated despite floating-point rounding."""
 
 
 def chord_m(arc_m: float) -> float:
@@ -30,7 +31,7 @@ def chord_m(arc_m: float) -> float:
 
 def arc_m(chord: np.ndarray) -> np.ndarray:
     """Great-circle distance of points a chord of ``chord`` metres apart."""
-    return 2.0 * EARTH_RADIUS_M * np.arcsin(np.clip(chord / (2.0 * EARTH_RADIUS_M), 0.0, 1.0))
+    return 2.0 * EARTH_RADIUS_M * np.arcsin(np.minimum(chord / (2.0 * EARTH_RADIUS_M), 1.0))
 
 
 def _coords(unit: np.ndarray, scenario: np.ndarray) -> np.ndarray:
@@ -102,7 +103,7 @@ def separation_lost(
     if vertical_separation_m is not None:
         h0 = alt_b[:, :-1] - alt_a[:, :-1]
         dh = alt_b[:, 1:] - alt_a[:, 1:] - h0
-        lim = vertical_separation_m - _VERTICAL_EPS_M
+        lim = vertical_separation_m - VERTICAL_EPS_M
         climbing = np.abs(dh) > 1e-9
         dh_safe = np.where(climbing, dh, 1.0)
         u1, u2 = (-lim - h0) / dh_safe, (lim - h0) / dh_safe

@@ -57,6 +57,13 @@ class Routes:
             raise ValueError("routes need strictly increasing times within each flight")
         self.seg_speed_mps = np.where(starts, self.seg_len_m / np.where(starts, dur, 1.0), 0.0)
 
+        # direction of travel on arrival at each segment's end point (unit tangent there)
+        self._arrival_dir = np.zeros((n_p, 3))
+        a, b = self.unit[i], self.unit[i + 1]
+        back = a - np.einsum("ij,ij->i", a, b)[:, None] * b
+        norm = np.linalg.norm(back, axis=-1, keepdims=True)
+        self._arrival_dir[i] = np.where(norm > 0, -back / np.where(norm > 0, norm, 1.0), 0.0)
+
         cum = np.cumsum(self.seg_len_m)
         # distance along the flight's own route: global cumsum minus the flight's start
         prev = np.concatenate(([0.0], cum))[self.first_point]
@@ -82,7 +89,7 @@ class Routes:
         Distances before the start give the first segment, at or past the end the last one.
         """
         p = np.searchsorted(self._dist_keys, flight * _DIST_STRIDE + dist_m, side="right") - 1
-        return np.clip(p, self.first_point[flight], self.last_point[flight] - 1)
+        return np.minimum(np.maximum(p, self.first_point[flight]), self.last_point[flight] - 1)
 
     def position(self, seg: np.ndarray, dist_m: np.ndarray):
         """Unit vectors [N, 3] and altitudes [N] at route distance ``dist_m`` on segment ``seg``.
@@ -94,19 +101,19 @@ class Routes:
         """
         a, b = self.unit[seg], self.unit[seg + 1]
         omega = self.seg_angle[seg]
-        frac = self._fraction(seg, dist_m)
+        frac = self.fraction(seg, dist_m)
         # sin(xω)/sin(ω) tends to x for a (near) zero-length segment
         tiny = omega < 1e-12
         s = np.where(tiny, 1.0, np.sin(omega))
         wa = np.where(tiny, 1.0 - frac, np.sin((1.0 - frac) * omega) / s)[:, None]
         wb = np.where(tiny, frac, np.sin(frac * omega) / s)[:, None]
         u = wa * a + wb * b
-        u /= np.linalg.norm(u, axis=-1, keepdims=True)
-        f = np.clip(frac, 0.0, 1.0)
+        u /= np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
+        f = np.minimum(np.maximum(frac, 0.0), 1.0)
         alt = (1.0 - f) * self.altitude_m[seg] + f * self.altitude_m[seg + 1]
         return u, alt
 
-    def _fraction(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
+    def fraction(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
         """How far along segment ``seg`` distance ``dist_m`` lies (0 on a zero-length one)."""
         length = self.seg_len_m[seg]
         return np.where(length > 0, (dist_m - self.cum_dist_m[seg]) / np.where(length > 0, length, 1.0), 0.0)
@@ -115,21 +122,19 @@ class Routes:
         """Unit tangent vectors [N, 3] at positions ``unit`` towards the end of segment ``seg``."""
         b = self.unit[seg + 1]
         t = b - np.einsum("ij,ij->i", unit, b)[:, None] * unit
-        n = np.linalg.norm(t, axis=-1, keepdims=True)
-        # at the very end point fall back on the segment's own direction
-        fallback = self.unit[seg + 1] - self.unit[seg]
-        t = np.where(n > 1e-12, t / np.maximum(n, 1e-300), fallback / np.linalg.norm(fallback, axis=-1, keepdims=True))
-        return t
+        n = np.sqrt(np.einsum("ij,ij->i", t, t))[:, None]
+        # at the very end point: the direction in which the segment arrives there
+        return np.where(n > 1e-12, t / np.maximum(n, 1e-300), self._arrival_dir[seg])
 
     def scheduled_distance(self, flight: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         """Distance (m) the schedule has flown at absolute time ``t_s`` (0 before, total after)."""
         key = flight * _TIME_STRIDE + (t_s - self._t0)
         p = np.searchsorted(self._time_keys, key, side="right") - 1
-        p = np.clip(p, self.first_point[flight], self.last_point[flight] - 1)
-        frac = np.clip((t_s - self.time_s[p]) / (self.time_s[p + 1] - self.time_s[p]), 0.0, 1.0)
+        p = np.minimum(np.maximum(p, self.first_point[flight]), self.last_point[flight] - 1)
+        frac = np.minimum(np.maximum((t_s - self.time_s[p]) / (self.time_s[p + 1] - self.time_s[p]), 0.0), 1.0)
         return self.cum_dist_m[p] + frac * self.seg_len_m[p]
 
     def scheduled_time(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
         """Scheduled time (s since epoch) at route distance ``dist_m`` on segment ``seg``."""
-        frac = np.clip(self._fraction(seg, dist_m), 0.0, 1.0)
+        frac = np.minimum(np.maximum(self.fraction(seg, dist_m), 0.0), 1.0)
         return self.time_s[seg] + frac * (self.time_s[seg + 1] - self.time_s[seg])

@@ -26,7 +26,7 @@ from torchrl_atc.geodesy import EARTH_RADIUS_M
 from torchrl_atc.sim.config import KEEP, REWARD_TERMS, SimConfig
 from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
 from torchrl_atc.sim.observations import Kinematic, Observation, observe
-from torchrl_atc.sim.proximity import ScenarioTree, chord_m, separation_lost
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, separation_lost
 
 WAITING, ACTIVE, LEFT = 0, 1, 2
 
@@ -125,7 +125,7 @@ class Simulator:
         traj = self._fly(present, offset[present])
         conflict, pairs_per_scenario = self._conflicts(present, traj)
         n_a = len(agents)
-        own = self._own_terms(agents, _head(traj, n_a))
+        own = self._own_terms(agents, traj.head(n_a))
 
         self.offset_mps = offset
         self.dist_m[present] = traj.dist_m
@@ -136,9 +136,10 @@ class Simulator:
         self._time_s = t0 + self.config.step_s
         self._step += 1
 
-        stay = ~traj.left
-        order = np.argsort(present[stay])  # active_ids order
-        obs, within_rc = self._observe(traj.unit[stay, -1][order], traj.altitude_m[stay, -1][order])
+        stay = np.flatnonzero(~traj.left)
+        stay = stay[np.argsort(present[stay])]  # in active_ids order
+        end = traj.unit_at(-1)
+        obs, within_rc = self._observe(end[stay], traj.altitude_m[stay, -1])
         congested = np.zeros(n_a, dtype=bool)
         still = ~traj.left[:n_a]
         congested[still] = within_rc[np.searchsorted(self.active_ids, agents[still])] > self.config.congestion_threshold
@@ -179,9 +180,10 @@ class Simulator:
         keep = trajs[KEEP]
         w = self._weights()
 
-        # conflicts: the keep pairs, then each agent's deviation against the others' keep
-        spread = max(_max_deviation(t.unit, keep.unit) for t in trajs)
-        ci, cj = self._candidate_pairs(keep, sc, extra_m=2 * spread)
+        # conflicts: the keep pairs, then each agent's deviation against the others' keep;
+        # a deviation moves an aircraft at most δ·step along its route
+        spread = cfg.speed_step_mps * cfg.step_s
+        ci, cj = self._candidate_pairs(keep, sc, extra_m=spread)
         k_keep = self._pair_lost(keep, ci, keep, cj)
         n_conf = np.bincount(ci, k_keep, n) + np.bincount(cj, k_keep, n)
         flag_keep = n_conf > 0
@@ -192,11 +194,10 @@ class Simulator:
         y_agent = y < n_a
 
         # congestion at the step's end, from the end positions
-        end = [t.unit[:, -1] for t in trajs]
+        end = [t.unit_at(-1) for t in trajs]
         up = [~t.left for t in trajs]
-        spread_end = max(float(np.max(np.linalg.norm(e - end[KEEP], axis=-1), initial=0.0)) for e in end) * EARTH_RADIUS_M
         tree = ScenarioTree(end[KEEP], sc)
-        gi, gj = tree.pairs(cfg.congestion_radius_m + 2 * spread_end + 1.0)
+        gi, gj = tree.pairs(cfg.congestion_radius_m + spread + 1.0)
         rc = chord_m(cfg.congestion_radius_m)
         in_keep = up[KEEP][gi] & up[KEEP][gj] & (_chord(end[KEEP][gi], end[KEEP][gj]) <= rc)
         count_keep = np.bincount(gi, in_keep, n) + np.bincount(gj, in_keep, n)
@@ -207,7 +208,7 @@ class Simulator:
         in_xy = np.concatenate((in_keep, in_keep))[gsel]
         gy_agent = gy < n_a
 
-        own_keep = self._own_terms(agents, _head(keep, n_a))
+        own_keep = self._own_terms(agents, keep.head(n_a))
         base = (
             w[0] * flag_keep[:n_a] + w[1] * cong_keep[:n_a] + w[2] * own_keep[0] + w[3] * own_keep[1]
         )
@@ -229,7 +230,7 @@ class Simulator:
             d_cong = (own_cong.astype(float) - cong_keep[:n_a]) + np.bincount(
                 gx, gy_agent * (partner_cong.astype(float) - cong_keep[gy]), n_a
             )
-            own = self._own_terms(agents, _head(traj, n_a))
+            own = self._own_terms(agents, traj.head(n_a))
             d_own = w[2] * (own[0] - own_keep[0]) + w[3] * (own[1] - own_keep[1])
             out[:, action] = total_keep[sc[:n_a]] + w[0] * d_conf + w[1] * d_cong + d_own
         return out
@@ -273,27 +274,41 @@ class Simulator:
         return traj
 
     def _candidate_pairs(self, traj: Trajectory, scenario: np.ndarray, extra_m: float = 0.0):
-        """Pairs that may come within R_s during the step: mid-step distance below R_s plus
-        the farthest any aircraft strays from its mid-step position (exact bound)."""
-        mid = traj.unit.shape[1] // 2
-        reach = _max_deviation(traj.unit, traj.unit[:, mid : mid + 1])
-        tree = ScenarioTree(traj.unit[:, mid], scenario)
-        return tree.pairs(self.config.separation_m + 2 * reach + extra_m + 1.0)
+        """Pairs that may come within R_s during the step: closer than R_s at mid-step plus
+        twice the distance anyone flies in half a step (an exact bound), plus ``extra_m``."""
+        cfg = self.config
+        reach = traj.max_speed_mps * cfg.step_s / 2
+        tree = ScenarioTree(traj.unit_at(cfg.substeps // 2), scenario)
+        return tree.pairs(cfg.separation_m + 2 * reach + extra_m + 1.0)
 
     def _pair_lost(self, ta: Trajectory, i: np.ndarray, tb: Trajectory, j: np.ndarray) -> np.ndarray:
+        """Loss of separation of pairs (``ta[i]``, ``tb[j]``) during the step, bool [M]."""
         cfg = self.config
-        return separation_lost(
-            ta.unit[i],
-            ta.altitude_m[i],
-            (ta.start_s[i], ta.end_s[i]),
-            tb.unit[j],
-            tb.altitude_m[j],
-            (tb.start_s[j], tb.end_s[j]),
-            self.time_s,
-            cfg.substep_s,
-            cfg.separation_m,
-            cfg.vertical_separation_m if cfg.vertical_rule else None,
-        )
+        vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
+        lost = np.zeros(len(i), dtype=bool)
+        if vertical is not None:
+            # altitudes are linear between samples: a pair on one side of the vertical
+            # minimum at every sample is separated throughout, whatever the horizontal
+            dh = tb.altitude_m[j] - ta.altitude_m[i]
+            lim = vertical - VERTICAL_EPS_M
+            maybe = np.flatnonzero(~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1)))
+            i, j = i[maybe], j[maybe]
+        else:
+            maybe = slice(None)
+        if len(i):
+            lost[maybe] = separation_lost(
+                ta.sample_units(i),
+                ta.altitude_m[i],
+                (ta.start_s[i], ta.end_s[i]),
+                tb.sample_units(j),
+                tb.altitude_m[j],
+                (tb.start_s[j], tb.end_s[j]),
+                self.time_s,
+                cfg.substep_s,
+                cfg.separation_m,
+                vertical,
+            )
+        return lost
 
     def _conflicts(self, present: np.ndarray, traj: Trajectory):
         """Per present aircraft: lost separation during the step; per scenario: pair count."""
@@ -360,18 +375,6 @@ class Simulator:
             done=done,
             truncated=~done & (self._step >= self.config.max_steps),
         )
-
-
-def _head(traj: Trajectory, n: int) -> Trajectory:
-    """The first ``n`` aircraft of a trajectory."""
-    return Trajectory(*(getattr(traj, f)[:n] for f in Trajectory.__dataclass_fields__))
-
-
-def _max_deviation(unit: np.ndarray, ref: np.ndarray) -> float:
-    """Largest distance (m) between samples ``unit`` [N, S+1, 3] and ``ref`` (broadcast)."""
-    if unit.size == 0:
-        return 0.0
-    return float(np.sqrt(np.max(np.sum((unit - ref) ** 2, axis=-1)))) * EARTH_RADIUS_M
 
 
 def _chord(a: np.ndarray, b: np.ndarray) -> np.ndarray:

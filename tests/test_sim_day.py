@@ -1,0 +1,77 @@
+"""The simulator on the paper's real day: conservation, reproducibility, look-ahead, totals."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from torchrl_atc.data import ScenarioSet, load_source
+from torchrl_atc.sim import KEEP, SimConfig, Simulator
+from torchrl_atc.sim.rollout import rollout
+
+
+@pytest.fixture(scope="module")
+def elsa():
+    return load_source("elsa")
+
+
+def test_reference_day_on_schedule_matches_measured_conflicts(elsa):
+    # Measured with 30 s checks on the ELSA day flown on schedule: 210 aircraft-steps in
+    # conflict with the vertical rule, 3,231 without. Our test is exact between samples,
+    # so it finds a few more horizontal-only ones; the active count is 12,241.
+    vertical = rollout(Simulator(elsa), np.zeros((1, elsa.n_flights)))
+    horizontal = rollout(Simulator(elsa, SimConfig(vertical_rule=False)), np.zeros((1, elsa.n_flights)))
+    assert vertical.left == elsa.n_flights == 1668 and vertical.truncated == 0
+    assert abs(vertical.aircraft_steps - 12_241) <= 10
+    assert 180 <= vertical.conflict_aircraft_steps <= 240
+    assert 3_100 <= horizontal.conflict_aircraft_steps <= 3_600
+    assert horizontal.aircraft_steps == vertical.aircraft_steps
+    assert vertical.reward_terms["delay"] == pytest.approx(0.0, abs=1e-6)  # on schedule, unshifted
+
+
+def test_aircraft_are_conserved_and_rollouts_reproduce(elsa):
+    shifts = ScenarioSet.of_split(elsa, "train").shifts_batch(np.arange(3))
+    runs = []
+    for _ in range(2):
+        sim = Simulator(elsa)
+        rng = np.random.default_rng(7)
+        r = sim.reset(shifts)
+        trace = []
+        while not (r.done | r.truncated).all():
+            assert ((r.waiting + r.active + r.left) == elsa.n_flights).all()
+            assert len(r.observation.ids) == r.active.sum()
+            r = sim.step(rng.integers(0, 3, len(r.observation.ids)))
+            trace.append((r.observation.ids, r.observation.local, r.observation.neighbours, r.transition.terms))
+        assert r.done.all() and (r.left == elsa.n_flights).all()
+        runs.append(trace)
+    assert len(runs[0]) == len(runs[1])
+    for a, b in zip(*runs):
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y)  # bit for bit
+
+
+@pytest.mark.parametrize("vertical_rule", [True, False])
+def test_lookahead_agrees_with_stepping(elsa, vertical_rule):
+    sim = Simulator(elsa, SimConfig(vertical_rule=vertical_rule, congestion_threshold=20))
+    shifts = ScenarioSet.of_split(elsa, "validation").shifts_batch(np.arange(2))
+    rng = np.random.default_rng(3)
+    r = sim.reset(shifts)
+    for _ in range(150):  # the busy afternoon
+        r = sim.step(rng.integers(0, 3, len(r.observation.ids)))
+    ahead = sim.lookahead()
+    obs = r.observation
+    n = len(obs.ids)
+    changed = 0
+    for x in range(n):
+        for a in (0, 2):
+            trial = copy.deepcopy(sim)
+            actions = np.full(n, KEEP)
+            actions[x] = a
+            tr = trial.step(actions).transition
+            total = tr.reward[obs.scenario == obs.scenario[x]].sum()
+            assert ahead[x, a] == pytest.approx(total, abs=1e-6), (x, a)
+            changed += abs(ahead[x, a] - ahead[x, KEEP]) > 50  # a conflict or congestion flag flipped
+    keep = copy.deepcopy(sim).step(np.full(n, KEEP)).transition
+    per_scenario = np.bincount(obs.scenario, keep.reward, 2)
+    assert ahead[:, KEEP] == pytest.approx(per_scenario[obs.scenario])
+    assert changed > 0  # the test saw deviations that change other aircraft's terms

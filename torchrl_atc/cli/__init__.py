@@ -1,0 +1,1 @@
+"""The ``torchrl-atc`` command line (see :mod:`torchrl_atc.cli.main`)."""

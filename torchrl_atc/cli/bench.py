@@ -1,0 +1,66 @@
+"""``torchrl-atc bench ...``: speed figures as JSON (the scripts in ``benchmarks/`` call these).
+
+Figures are medians over ``--repeat`` runs after one warm-up, and every comparison is a
+ratio measured in the same process, since the machines are shared and noisy.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+from torchrl_atc.cli.common import add_reward, add_source, emit
+from torchrl_atc.cli.sim_cmd import config_from, scenario_shifts
+from torchrl_atc.data import data_dir, load_source
+from torchrl_atc.sim import Simulator
+from torchrl_atc.sim.rollout import rollout
+
+
+def register(groups) -> None:
+    parser = groups.add_parser("bench", help="measure speed (JSON figures)")
+    cmds = parser.add_subparsers(dest="command", required=True)
+    p = cmds.add_parser("sim", help="a whole day in-process with the baseline, observations and rewards included")
+    add_source(p, default="elsa")
+    add_reward(p)
+    p.add_argument("--batch", type=int, default=1, help="scenarios stepped at once (test split; 1 = the real day)")
+    p.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up; the median is reported")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_sim)
+
+
+def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int):
+    rollout(sim, shifts)  # warm-up: first-touch allocations, lazy imports
+    runs = [rollout(sim, shifts) for _ in range(repeat)]
+    seconds = [r.seconds for r in runs]
+    return runs[0], statistics.median(seconds), min(seconds)
+
+
+def _sim(args) -> int:
+    root = data_dir(args.data_dir)
+    t = time.perf_counter()
+    plans = load_source(args.source, root)
+    load_s = time.perf_counter() - t
+    sim = Simulator(plans, config_from(args))
+    shifts = scenario_shifts(plans, "day" if args.batch == 1 else "test", args.batch)
+    summary, median_s, min_s = _time_day(sim, shifts, args.repeat)
+    figures = {
+        "source": plans.source,
+        "flights": plans.n_flights,
+        "batch": args.batch,
+        "load_seconds": load_s,
+        "day_seconds": median_s,
+        "day_seconds_min": min_s,
+        "steps": summary.steps,
+        "aircraft_steps": summary.aircraft_steps,
+        "aircraft_steps_per_s": summary.aircraft_steps / median_s,
+        "conflict_aircraft_steps": summary.conflict_aircraft_steps,
+    }
+    if args.batch > 1:
+        single, single_s, _ = _time_day(sim, shifts[:1], args.repeat)
+        figures["batch1_day_seconds"] = single_s
+        figures["batch1_aircraft_steps_per_s"] = single.aircraft_steps / single_s
+        figures["speedup_vs_batch1"] = figures["aircraft_steps_per_s"] / figures["batch1_aircraft_steps_per_s"]
+    emit(figures, args.json)
+    return 0

@@ -1,0 +1,36 @@
+"""Small pieces the command modules share: options that mean the same everywhere, and output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_source(parser: argparse.ArgumentParser, default: str | None = None) -> None:
+    parser.add_argument(
+        "--source",
+        default=default,
+        help="elsa, so6, so6:REGION (italy, iberia, box:LATMIN,LATMAX,LONMIN,LONMAX) or a file path"
+        + ("" if default else " (default: elsa when its file is in the data dir, else so6:italy)"),
+    )
+
+
+def add_reward(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reward", default="medium", help="reward preset: high, medium, low, conflict_only")
+    parser.add_argument(
+        "--horizontal-only",
+        action="store_true",
+        help="count losses of separation horizontally only (the paper's literal reading)",
+    )
+
+
+def emit(figures: dict, as_json: bool) -> None:
+    """Print ``figures`` as one JSON object, or as aligned ``key: value`` lines."""
+    if as_json:
+        print(json.dumps(figures, indent=2, default=str))
+        return
+    width = max((len(k) for k in figures), default=0)
+    for key, value in figures.items():
+        if isinstance(value, float):
+            value = f"{value:,.4g}" if abs(value) < 1e4 else f"{value:,.0f}"
+        print(f"{key:<{width}}  {value}")

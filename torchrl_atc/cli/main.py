@@ -1,0 +1,38 @@
+"""The ``torchrl-atc`` command: one entry point over data, simulator and benchmarks.
+
+Each command group lives in its own module (``data_cmd``, ``sim_cmd``, ``bench``, ``demo``)
+and registers its sub-commands here; a command is a function of its parsed arguments that
+returns the process exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from torchrl_atc.cli import bench, data_cmd, demo, sim_cmd
+from torchrl_atc.data.errors import DataFormatError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="torchrl-atc", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--data-dir", default=None, help="where the real data lives (default: $TORCHRL_ATC_DATA or a user cache dir)"
+    )
+    groups = parser.add_subparsers(dest="group", required=True)
+    for module in (demo, data_cmd, sim_cmd, bench):
+        module.register(groups)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (DataFormatError, FileNotFoundError, ValueError) as exc:
+        print(f"torchrl-atc: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
