@@ -81,13 +81,30 @@ def read_so6(path: str | Path, region: "Box | str | None" = None, floor_fl: floa
         DataFormatError: a row has the wrong number of columns, a field is not a number, a
             time or date is invalid, or a latitude/longitude is out of range.
     """
+    return flights_from_rows(read_rows(path), region, floor_fl, median_kernel)
+
+
+def read_rows(path: str | Path) -> dict:
+    """The rows of an so6 file, parsed and checked but not yet made into flights.
+
+    A dict of [N] arrays (times in seconds since the epoch, angles in degrees, text columns
+    as bytes, ``line`` the 1-based line of each row) plus ``"file"``, the file's name.
+    Parsing is most of the cost of :func:`read_so6`; :func:`flights_from_rows` cuts the same
+    rows to any region and floor.
+    """
     path = Path(path)
+    return dict(_parse(path, _read_bytes(path)), file=path.name)
+
+
+def flights_from_rows(rows: dict, region: "Box | str | None" = None, floor_fl: float | None = 245,
+                      median_kernel: int = 3) -> FlightPlans:
+    """The flights of parsed so6 rows (:func:`read_rows`); arguments as :func:`read_so6`."""
     if median_kernel < 1 or median_kernel % 2 == 0:
         raise ValueError(f"median_kernel must be a positive odd number of points, got {median_kernel}")
     box = EVERYWHERE if region is None else as_region(region)
-    source = f"so6 {path.name} {'everywhere' if box.is_everything else box}"
+    source = f"so6 {rows['file']} {'everywhere' if box.is_everything else box}"
     source += f" >= FL{floor_fl:g}" if floor_fl is not None else " all levels"
-    return _build(_parse(path, _read_bytes(path)), box, floor_fl, median_kernel, source)
+    return _build(rows, box, floor_fl, median_kernel, source)
 
 
 # --- parsing -------------------------------------------------------------------------------

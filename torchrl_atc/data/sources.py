@@ -11,11 +11,13 @@ Specs:
 so6 options (``floor_fl``, ``median_kernel``, ``region`` for a path) go through ``**opts``.
 Parsed days are cached in-process, keyed on the resolved file, its modification time and
 size, and the options: loading the same day again returns the same object, whose arrays
-are read-only (its ``dropped`` dict is shared too: copy it before changing it).
+are read-only (its ``dropped`` dict is shared too: copy it before changing it). The parsed
+rows of an so6 file are cached too, so cutting it to another region skips the parse.
 """
 
 from __future__ import annotations
 
+import inspect
 from functools import lru_cache
 from pathlib import Path
 
@@ -26,9 +28,9 @@ from torchrl_atc.data.errors import MissingDataError
 from torchrl_atc.data.flightplan import FlightPlans
 from torchrl_atc.data.paths import ELSA_M1, SO6_SAMPLE, data_dir as resolve_data_dir
 from torchrl_atc.data.regions import region as as_region
-from torchrl_atc.data.so6 import read_so6
+from torchrl_atc.data.so6 import flights_from_rows, read_rows
 
-_SO6_OPTIONS = ("region", "floor_fl", "median_kernel")
+_SO6_DEFAULTS = {name: p.default for name, p in inspect.signature(flights_from_rows).parameters.items() if name != "rows"}
 
 
 def load_source(spec: str, data_dir: str | Path | None = None, **opts) -> FlightPlans:
@@ -57,6 +59,7 @@ def default_source(data_dir: str | Path | None = None) -> str:
 def clear_cache() -> None:
     """Forget the days loaded so far (they are re-read on the next load)."""
     _load.cache_clear()
+    _so6_rows.cache_clear()
 
 
 def _resolve(spec: str, data_dir, opts: dict) -> tuple[str, Path, dict]:
@@ -83,9 +86,10 @@ def _resolve(spec: str, data_dir, opts: dict) -> tuple[str, Path, dict]:
         if opts:
             raise ValueError(f"ELSA M1 sources take no options, got {', '.join(opts)}")
         return kind, path, {}
-    unknown = set(opts) - set(_SO6_OPTIONS)
+    unknown = set(opts) - set(_SO6_DEFAULTS)
     if unknown:
-        raise ValueError(f"unknown so6 options {', '.join(sorted(unknown))}: use {', '.join(_SO6_OPTIONS)}")
+        raise ValueError(f"unknown so6 options {', '.join(sorted(unknown))}: use {', '.join(_SO6_DEFAULTS)}")
+    opts = dict(_SO6_DEFAULTS, **opts)  # defaults spelled out: one cache entry per distinct cut
     if opts.get("region") is not None:
         opts["region"] = as_region(opts["region"])  # 'italy' and its Box share one cache entry
     if opts.get("floor_fl") is not None:
@@ -93,9 +97,22 @@ def _resolve(spec: str, data_dir, opts: dict) -> tuple[str, Path, dict]:
     return kind, path, opts
 
 
+@lru_cache(maxsize=2)
+def _so6_rows(path: str, mtime_ns: int, size: int) -> dict:
+    """Parsed so6 rows, shared by every region and floor cut of the same file."""
+    rows = read_rows(path)
+    for values in rows.values():
+        if isinstance(values, np.ndarray):
+            values.flags.writeable = False
+    return rows
+
+
 @lru_cache(maxsize=16)
 def _load(kind: str, path: str, mtime_ns: int, size: int, opts: tuple) -> FlightPlans:
-    plans = read_elsa_m1(path) if kind == "elsa" else read_so6(path, **dict(opts))
+    if kind == "elsa":
+        plans = read_elsa_m1(path)
+    else:
+        plans = flights_from_rows(_so6_rows(path, mtime_ns, size), **dict(opts))
     for name in ("flight_id", "callsign", "aircraft_type", "offsets", "lat_deg", "lon_deg", "altitude_m", "time_s"):
         np.asarray(getattr(plans, name)).flags.writeable = False
     return plans
