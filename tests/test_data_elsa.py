@@ -180,3 +180,11 @@ def test_error_reads_like_the_spec_and_pickles(tmp_path):
     again = pickle.loads(pickle.dumps(err))
     assert str(again) == str(err) and again.point == 3
     assert str(DataFormatError("x.so6", 4, None, "19 columns")) == "x.so6:4: 19 columns"
+
+
+def test_windows_line_ends_and_an_empty_day(tmp_path, m1_lines):
+    crlf = tmp_path / "crlf.dat"
+    crlf.write_bytes(("1\tNflights\r\n" + m1_lines[1] + "\r\n").encode())
+    assert read_elsa_m1(crlf).points_per_flight.tolist() == [7]
+    with pytest.raises(DataFormatError, match="no flights"):
+        read_elsa_m1(write_copy(tmp_path, ["0\tNflights", ""]))

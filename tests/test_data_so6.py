@@ -308,3 +308,11 @@ def test_broken_full_day_names_a_late_line(tmp_path, so6_lines):
     with pytest.raises(DataFormatError) as caught:
         read_so6(write(tmp_path, lines, "full.so6"))
     assert (caught.value.line, caught.value.field) == (120_001, "lon_end")
+
+
+def test_empty_file_and_empty_cut(tmp_path):
+    with pytest.raises(DataFormatError, match="no so6 rows"):
+        read_so6(write(tmp_path, [""], "empty.so6"))
+    rows = route("1", [(100000, 350, 42.0, 8.0), (101000, 350, 42.0, 9.0)])
+    nothing = read_so6(write(tmp_path, rows), region="box:-10,-5,0,5")
+    assert nothing.n_flights == 0 and nothing.dropped["outside_region"] == 1

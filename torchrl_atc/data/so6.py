@@ -139,6 +139,8 @@ def _parse(path: Path, raw: bytes) -> dict[str, np.ndarray]:
     lines = raw.split(b"\n")
     line_no = np.flatnonzero(np.fromiter((bool(ln.strip()) for ln in lines), bool, len(lines))) + 1
     tokens = raw.split()
+    if not tokens:
+        raise DataFormatError(path, 1, None, "the file holds no so6 rows")
     width = len(COLUMNS)
     if len(tokens) != width * len(line_no):
         _check_column_counts(path, lines)
@@ -243,7 +245,8 @@ def _build(cols: dict[str, np.ndarray], box: Box, floor_fl: float | None, median
     keep = ~zero
     keep_point = keep[parts["part"]]
     suffix = np.where(part_rank == 0, "", np.char.add("#", (part_rank + 1).astype(str)))
-    def text(values: np.ndarray) -> np.ndarray:
+
+    def text(values: np.ndarray) -> np.ndarray:  # [parts kept] str, from per-flight bytes
         return np.char.decode(values[part_flight][keep], "utf-8", "replace").astype(str)
 
     return FlightPlans.from_points(
@@ -383,7 +386,7 @@ def _cut(pts: dict[str, np.ndarray], box: Box, floor_fl: float | None, n_flights
     joins[1:] = (b[:-1] == a[1:]) & (hi[:-1] == 1.0) & (lo[1:] == 0.0)
     part_of_seg = np.cumsum(~joins) - 1
     part_first = np.flatnonzero(~joins)
-    part_last = np.append(part_first[1:], len(k)) - 1
+    part_last = np.append(part_first[1:], len(k))[: len(part_first)] - 1
     part_flight = flight[a[part_first]]
     part_rank = np.arange(len(part_first)) - np.searchsorted(part_flight, part_flight)
 
