@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from torchrl_atc.cli.common import add_reward, add_source, emit
+from torchrl_atc.cli.common import add_sim_options, add_source, emit
 from torchrl_atc.cli.sim_cmd import config_from, scenario_shifts
 from torchrl_atc.data import data_dir, load_source
 from torchrl_atc.sim import Simulator
@@ -23,7 +23,7 @@ def register(groups) -> None:
     cmds = parser.add_subparsers(dest="command", required=True)
     p = cmds.add_parser("sim", help="a whole day in-process with the baseline, observations and rewards included")
     add_source(p, default="elsa")
-    add_reward(p)
+    add_sim_options(p)
     p.add_argument("--batch", type=int, default=1, help="scenarios stepped at once (test split; 1 = the real day)")
     p.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up; the median is reported")
     p.add_argument("--json", action="store_true")
@@ -56,6 +56,7 @@ def _sim(args) -> int:
         "aircraft_steps": summary.aircraft_steps,
         "aircraft_steps_per_s": summary.aircraft_steps / median_s,
         "conflict_aircraft_steps": summary.conflict_aircraft_steps,
+        "unfinished_aircraft": summary.unfinished,
     }
     if args.batch > 1:
         single, single_s, _ = _time_day(sim, shifts[:1], args.repeat)

@@ -15,8 +15,14 @@ def add_source(parser: argparse.ArgumentParser, default: str | None = None) -> N
     )
 
 
-def add_reward(parser: argparse.ArgumentParser) -> None:
+def add_sim_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reward", default="medium", help="reward preset: high, medium, low, conflict_only")
+    parser.add_argument(
+        "--max-steps",
+        type=int,
+        default=360,
+        help="horizon cap in 4-min steps (default 360 = 24 h; so6 days with overnight flights need ~450)",
+    )
     parser.add_argument(
         "--horizontal-only",
         action="store_true",

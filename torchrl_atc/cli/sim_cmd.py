@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from torchrl_atc.cli.common import add_reward, add_source, emit
+from torchrl_atc.cli.common import add_sim_options, add_source, emit
 from torchrl_atc.data import ScenarioSet, data_dir, default_source, load_source
 from torchrl_atc.sim import SimConfig, Simulator
 from torchrl_atc.sim.rollout import rollout
@@ -13,7 +13,7 @@ def register(groups) -> None:
     cmds = parser.add_subparsers(dest="command", required=True)
     p = cmds.add_parser("run", help="fly scenarios on schedule (the paper's baseline) and sum up")
     add_source(p)
-    add_reward(p)
+    add_sim_options(p)
     p.add_argument("--split", default="test", help="scenario split: train, validation, test, or 'day' for the unshifted day")
     p.add_argument("--scenarios", type=int, default=1, help="how many scenarios of the split, simulated as one batch")
     p.add_argument("--json", action="store_true")
@@ -21,8 +21,8 @@ def register(groups) -> None:
 
 
 def config_from(args) -> SimConfig:
-    """The simulator config that the shared ``--reward``/``--horizontal-only`` options ask for."""
-    return SimConfig(vertical_rule=not args.horizontal_only).with_reward(args.reward)
+    """The simulator config that the shared simulator options (see ``add_sim_options``) ask for."""
+    return SimConfig(vertical_rule=not args.horizontal_only, max_steps=args.max_steps).with_reward(args.reward)
 
 
 def scenario_shifts(plans, split: str, n: int):

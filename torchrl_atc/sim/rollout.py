@@ -40,6 +40,7 @@ class RolloutSummary:
     actions: list[int]  # how often each action was chosen (slow down, keep, speed up)
     left: int  # aircraft that reached their last point
     truncated: int  # scenarios the horizon cap ended
+    unfinished: int  # aircraft still waiting or airborne when the horizon cap ended them
     seconds: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -87,5 +88,6 @@ def rollout(sim: Simulator, shifts_s: np.ndarray, policy: Policy = keep_schedule
         actions=actions.tolist(),
         left=int(result.left.sum()),
         truncated=int(result.truncated.sum()),
+        unfinished=int((result.waiting + result.active).sum()),
         seconds=time.perf_counter() - start,
     )
