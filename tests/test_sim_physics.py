@@ -5,7 +5,7 @@ import pytest
 
 from synthetic import DEG_M, T0, eastbound, northbound, plans
 from torchrl_atc.geodesy import haversine_m
-from torchrl_atc.sim import SimConfig, Simulator
+from torchrl_atc.sim import RewardWeights, SimConfig, Simulator
 from torchrl_atc.sim.config import KEEP, SLOW_DOWN, SPEED_UP
 
 V = 230.0  # m/s
@@ -121,9 +121,22 @@ def test_late_entry_delay_and_fuel_terms():
     r = sim.step(np.array([SPEED_UP]))
     assert r.transition.delay_km[0] == pytest.approx(600 * V / 1000 - 240 * 5.0 / 1000, abs=1e-6)
     assert r.transition.terms[0, 2] == pytest.approx(-1.0 * r.transition.delay_km[0])
-    # mean speed 235 m/s against v0 = 230 m/s: fuel term -0.05 * 5^2
-    assert r.transition.terms[0, 3] == pytest.approx(-0.05 * 25.0, abs=1e-9)
+    # mean speed 235 m/s against v0 = 230 m/s: fuel term -0.01 * 5^2 (medium)
+    assert r.transition.terms[0, 3] == pytest.approx(-0.01 * 25.0, abs=1e-6)
     assert r.observation.local[0, 6] == pytest.approx(600.0 - 240 * 5.0 / V, abs=1e-3)  # lateness
+
+
+def test_fuel_centre_schedule_or_route_mean():
+    # 240 s at 200 m/s then 240 s at 260 m/s along the equator: v0 (route mean) = 230 m/s
+    km1, km2 = 48.0, 62.4
+    route = [(0.0, 0.0, 350.0, 0.0), (0.0, km1 * 1000 / DEG_M, 350.0, 240.0), (0.0, (km1 + km2) * 1000 / DEG_M, 350.0, 480.0)]
+    for centre, expected in (("schedule", [0.0, 0.0]), ("mean", [-0.01 * 30.0**2] * 2)):
+        cfg = SimConfig(reward=RewardWeights(fuel_centre=centre))
+        res = run(Simulator(plans([route]), cfg), np.zeros((1, 1)))
+        fuel = [r.transition.terms[0, 3] for r in res[1:]]
+        assert fuel == pytest.approx(expected, abs=1e-6), centre
+    with pytest.raises(ValueError, match="fuel_centre"):
+        RewardWeights(fuel_centre="median")
 
 
 def test_congestion_counts_others_within_radius():

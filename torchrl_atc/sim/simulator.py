@@ -320,12 +320,18 @@ class Simulator:
         return flag, np.bincount(sc[i[lost]], minlength=self.n_scenarios)
 
     def _own_terms(self, ids: np.ndarray, traj: Trajectory):
-        """Unweighted (km behind schedule at the step's end, (v − v0)² in (m/s)²) of ``ids``."""
+        """Unweighted (km behind schedule at the step's end, (v − v0)² in (m/s)²) of ``ids``,
+        from their state at the step's start and their trajectory ``traj``."""
         flight = self.flight_of[ids]
         sched = self.routes.scheduled_distance(flight, np.full(len(ids), self.time_s + self.config.step_s))
         behind_km = np.maximum(sched - traj.dist_m, 0.0) / 1000.0
-        fuel = (traj.mean_speed_mps - self.routes.mean_speed_mps[flight]) ** 2
-        return behind_km, fuel
+        if self.config.reward.fuel_centre == "mean":
+            v0 = self.routes.mean_speed_mps[flight]
+        else:  # the scheduled speed over the stretch flown during the step
+            d0, d1 = self.dist_m[ids], traj.dist_m
+            sched_s = self.routes.scheduled_time(traj.seg, d1) - self.routes.scheduled_time(self.seg[ids], d0)
+            v0 = np.where(sched_s > 0, (d1 - d0) / np.where(sched_s > 0, sched_s, 1.0), traj.mean_speed_mps)
+        return behind_km, (traj.mean_speed_mps - v0) ** 2
 
     def _observe(self, unit: np.ndarray | None = None, alt: np.ndarray | None = None):
         """Observation of the active aircraft, and how many others are within R_c of each.
