@@ -75,3 +75,37 @@ def test_lookahead_agrees_with_stepping(elsa, vertical_rule):
     per_scenario = np.bincount(obs.scenario, keep.reward, 2)
     assert ahead[:, KEEP] == pytest.approx(per_scenario[obs.scenario])
     assert changed > 0  # the test saw deviations that change other aircraft's terms
+
+
+def _trace(sim, result, steps, scenario):
+    """(local obs, reward) of one scenario's agents over ``steps`` keep-steps."""
+    out = []
+    for _ in range(steps):
+        result = sim.step(np.full(len(result.observation.ids), KEEP))
+        obs, tr = result.observation, result.transition
+        tr_sc = sim.scenario_of[tr.ids] == scenario
+        out.append((obs.local[obs.scenario == scenario], tr.reward[tr_sc]))
+    return out, result
+
+
+def test_partial_reset_restarts_one_scenario_and_leaves_the_others(elsa):
+    shifts = ScenarioSet.of_split(elsa, "test").shifts_batch(np.arange(3))
+    sim = Simulator(elsa)
+    r = sim.reset(shifts[:2])
+    before, r = _trace(sim, r, 100, 0)
+    r = sim.reset(shifts[2:3], scenarios=[1])
+    assert r.steps.tolist() == [100, 0] and r.left[1] == 0 and r.transition is None
+    assert r.waiting[1] + r.active[1] == elsa.n_flights
+    after0, _ = _trace(sim, r, 50, 0)
+    # restart scenario 1 once more (a boolean mask this time) and follow it
+    after1, _ = _trace(sim, sim.reset(shifts[2:3], scenarios=np.array([False, True])), 50, 1)
+
+    alone = Simulator(elsa)
+    ref0, _ = _trace(alone, alone.reset(shifts[:1]), 150, 0)
+    ref2, _ = _trace(alone, alone.reset(shifts[2:3]), 50, 0)
+    for got, ref in zip(before + after0, ref0):
+        np.testing.assert_allclose(got[0], ref[0], rtol=1e-6)
+        np.testing.assert_allclose(got[1], ref[1], rtol=1e-9)
+    for got, ref in zip(after1, ref2):
+        np.testing.assert_allclose(got[0], ref[0], rtol=1e-6)
+        np.testing.assert_allclose(got[1], ref[1], rtol=1e-9)

@@ -36,6 +36,7 @@ class Trajectory:
     (:meth:`sample_units`).
 
     Attributes:
+        t0_s: [N] the step's start on each aircraft's scenario clock.
         sample_seg, sample_dist_m: [N, S+1] segment and route distance at each sample
             (extrapolated before entry / after exit).
         altitude_m: [N, S+1].
@@ -49,6 +50,7 @@ class Trajectory:
     """
 
     routes: Routes
+    t0_s: np.ndarray
     sample_seg: np.ndarray
     sample_dist_m: np.ndarray
     altitude_m: np.ndarray
@@ -80,7 +82,7 @@ class Trajectory:
 
 
 _PER_AIRCRAFT = (
-    "sample_seg", "sample_dist_m", "altitude_m", "start_s", "end_s", "dist_m", "seg", "left", "mean_speed_mps",
+    "t0_s", "sample_seg", "sample_dist_m", "altitude_m", "start_s", "end_s", "dist_m", "seg", "left", "mean_speed_mps",
 )
 
 
@@ -96,22 +98,23 @@ def fly(
     seg: np.ndarray,
     offset_mps: np.ndarray,
     entry_s: np.ndarray,
-    t0_s: float,
+    t0_s: np.ndarray,
     step_s: float,
     substeps: int,
     window: int = 4,
 ) -> tuple[Trajectory, int]:
-    """Fly N aircraft from ``t0_s`` for one step; returns the trajectory and the window used.
+    """Fly N aircraft from their times ``t0_s`` [N] for one step; returns the trajectory
+    and the window used.
 
     ``dist_m``/``seg`` are each aircraft's state at ``t0_s`` (distance 0 on the first
-    segment for an aircraft that enters during the step, at ``entry_s``). ``window`` is a
-    starting guess of how many segments a step can span; the returned value is a good
-    guess for the next call.
+    segment for an aircraft that enters during the step, at ``entry_s``). Each scenario
+    has its own clock, hence one ``t0_s`` per aircraft. ``window`` is a starting guess of
+    how many segments a step can span; the returned value is a good guess for the next call.
     """
     n = len(flight)
     start = np.maximum(entry_s, t0_s)
-    t_samples = t0_s + step_s / substeps * np.arange(substeps + 1)
-    elapsed = t_samples[None, :] - start[:, None]  # [N, S+1], < 0 before entry
+    t_samples = t0_s[:, None] + step_s / substeps * np.arange(substeps + 1)
+    elapsed = t_samples - start[:, None]  # [N, S+1], < 0 before entry
     last_seg = routes.last_point[flight] - 1
     remaining_first = routes.cum_dist_m[seg + 1] - dist_m
     while True:
@@ -148,6 +151,7 @@ def fly(
     mean_speed = np.where(airborne > 0, (dist_end - dist_m) / np.where(airborne > 0, airborne, 1.0), current)
     traj = Trajectory(
         routes=routes,
+        t0_s=t0_s,
         sample_seg=seg_j,
         sample_dist_m=d_j,
         altitude_m=alt,

@@ -74,7 +74,7 @@ def separation_lost(
     unit_b: np.ndarray,
     alt_b: np.ndarray,
     window_b: tuple[np.ndarray, np.ndarray],
-    t0_s: float,
+    t0_s: np.ndarray,
     substep_s: float,
     separation_m: float,
     vertical_separation_m: float | None,
@@ -82,8 +82,9 @@ def separation_lost(
     """Whether each of M pairs (a, b) loses separation at any instant of the step.
 
     ``unit_*``: [M, S+1, 3] sampled positions, ``alt_*``: [M, S+1] altitudes (m),
-    ``window_*``: ([M], [M]) airborne start/end times (s). ``vertical_separation_m`` None
-    means the horizontal test alone. Returns bool [M].
+    ``window_*``: ([M], [M]) airborne start/end times (s), ``t0_s``: [M] the step's start
+    for each pair (its scenario's clock). ``vertical_separation_m`` None means the
+    horizontal test alone. Returns bool [M].
     """
     if len(unit_a) == 0:
         return np.zeros(0, dtype=bool)
@@ -112,7 +113,7 @@ def separation_lost(
         hi = np.minimum(hi, np.where(climbing, np.maximum(u1, u2), np.where(inside, np.inf, -np.inf)))
 
     n_sub = r0.shape[1]
-    t_sub = t0_s + substep_s * np.arange(n_sub)[None, :]
+    t_sub = t0_s[:, None] + substep_s * np.arange(n_sub)
     start = np.maximum(window_a[0], window_b[0])[:, None]
     end = np.minimum(window_a[1], window_b[1])[:, None]
     lo = np.maximum(lo, np.maximum((start - t_sub) / substep_s, 0.0))

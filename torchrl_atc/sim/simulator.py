@@ -52,8 +52,8 @@ class Transition:
 class StepResult:
     """The state of the batch at one decision instant."""
 
-    step: int
-    time_s: float  # seconds since the Unix epoch
+    steps: np.ndarray  # [B] decision steps since each scenario's reset
+    time_s: np.ndarray  # [B] each scenario's clock, seconds since the Unix epoch
     observation: Observation  # the agents of this instant
     transition: Transition | None  # None right after reset
     waiting: np.ndarray  # [B] per scenario
@@ -79,46 +79,75 @@ class Simulator:
         self.routes = Routes(plans)
         self.n_flights = plans.n_flights
         self._window = 4
-        self._time_s: float | None = None
+        self._clock_offset_s: np.ndarray | None = None
 
     # ------------------------------------------------------------------ episode
-    def reset(self, shifts_s: np.ndarray) -> StepResult:
-        """Start B scenarios: ``shifts_s`` [B, F] (or [F]) entry-time shifts in seconds."""
+    def reset(self, shifts_s: np.ndarray, scenarios: np.ndarray | None = None) -> StepResult:
+        """Start scenarios from their entry-time shifts (seconds).
+
+        Without ``scenarios``: a new batch of B = len(shifts_s) scenarios (``shifts_s`` [B, F]
+        or [F]). With ``scenarios`` (indices or a [B] bool mask into the current batch):
+        restart only those, with ``shifts_s`` [len(scenarios), F], while the others go on.
+        Every scenario keeps its own clock, starting on the 4-minute grid just before its
+        first entry.
+        """
         shifts = np.atleast_2d(np.asarray(shifts_s, dtype=np.float64))
         if shifts.shape[1] != self.n_flights:
             raise ValueError(f"shifts have {shifts.shape[1]} flights, the day has {self.n_flights}")
-        n_b, n_f = shifts.shape
-        self.n_scenarios = n_b
-        self.flight_of = np.tile(np.arange(n_f), n_b)
-        self.scenario_of = np.repeat(np.arange(n_b), n_f)
-        self.entry_s = (self.routes.sched_first_s[None, :] + shifts).ravel()
-        self._order = np.argsort(self.entry_s, kind="stable")
-        self._entry_sorted = self.entry_s[self._order]
+        n_f = self.n_flights
+        if scenarios is None:
+            n_b = len(shifts)
+            self.n_scenarios = n_b
+            self.flight_of = np.tile(np.arange(n_f), n_b)
+            self.scenario_of = np.repeat(np.arange(n_b), n_f)
+            self.entry_s = np.zeros(n_b * n_f)
+            self.dist_m = np.zeros(n_b * n_f)
+            self.seg = np.zeros(n_b * n_f, dtype=np.int64)
+            self.offset_mps = np.zeros(n_b * n_f)
+            self.status = np.zeros(n_b * n_f, dtype=np.int8)
+            self._clock_offset_s = np.zeros(n_b)
+            self._steps = np.zeros(n_b, dtype=np.int64)
+            self._clock_s = 0.0
+            chosen = np.arange(n_b)
+        else:
+            chosen = np.arange(self.n_scenarios)[np.asarray(scenarios)]
+            if len(chosen) != len(shifts):
+                raise ValueError(f"{len(chosen)} scenarios to reset but {len(shifts)} rows of shifts")
+        ids = (chosen[:, None] * n_f + np.arange(n_f)).ravel()
+        entry = (self.routes.sched_first_s[None, :] + shifts).reshape(len(chosen), n_f)
         step = self.config.step_s
-        self._time_s = float(np.floor(self._entry_sorted[0] / step) * step) if n_f else 0.0
-        self._step = 0
-        self.dist_m = np.zeros(n_b * n_f)
-        self.seg = self.routes.first_point[self.flight_of].copy()
-        self.offset_mps = np.zeros(n_b * n_f)
-        self.status = np.zeros(n_b * n_f, dtype=np.int8)
-        self._admitted = int(np.searchsorted(self._entry_sorted, self._time_s, side="right"))
-        self.active_ids = np.sort(self._order[: self._admitted])
-        self.status[self.active_ids] = ACTIVE
+        start = np.floor(entry.min(axis=1, initial=np.inf) / step) * step if n_f else np.zeros(len(chosen))
+        self._clock_offset_s[chosen] = start - self._clock_s
+        self._steps[chosen] = 0
+        self.entry_s[ids] = entry.ravel()
+        self.dist_m[ids] = 0.0
+        self.seg[ids] = self.routes.first_point[self.flight_of[ids]]
+        self.offset_mps[ids] = 0.0
+        # entry times on the shared clock: an aircraft is admitted once its key <= clock
+        key = self.entry_s - self._clock_offset_s[self.scenario_of]
+        self._order = np.argsort(key, kind="stable")
+        self._key_sorted = key[self._order]
+        self._admitted = int(np.searchsorted(self._key_sorted, self._clock_s, side="right"))
+        self.status[ids] = np.where(key[ids] <= self._clock_s, ACTIVE, WAITING)
+        self.active_ids = np.flatnonzero(self.status == ACTIVE)
         obs, _ = self._observe()
-        return self._result(obs, None, np.zeros(n_b, dtype=np.int64))
+        return self._result(obs, None, np.zeros(self.n_scenarios, dtype=np.int64))
 
     @property
-    def time_s(self) -> float:
-        if self._time_s is None:
+    def time_s(self) -> np.ndarray:
+        """[B] each scenario's current time, seconds since the Unix epoch."""
+        if self._clock_offset_s is None:
             raise RuntimeError("call reset() first")
-        return self._time_s
+        return self._clock_s + self._clock_offset_s
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply one action per current agent (aligned with the last observation's ids)
         and advance every scenario by one decision step."""
-        t0 = self.time_s
-        if self._step >= self.config.max_steps or np.all(self._done()):
-            raise RuntimeError("every scenario of the batch has ended (all flights left or horizon reached); call reset()")
+        done, truncated = self._ended()
+        if truncated.any():
+            raise RuntimeError(f"scenarios {np.flatnonzero(truncated).tolist()} reached the horizon cap; reset them")
+        if done.all():
+            raise RuntimeError("every scenario of the batch has ended (all flights left); call reset()")
         agents = self.active_ids
         offset = self._offsets_after(np.asarray(actions), agents)
         present = np.concatenate((agents, self._entering()))
@@ -133,8 +162,8 @@ class Simulator:
         self.status[present] = np.where(traj.left, LEFT, ACTIVE)
         self.active_ids = np.sort(present[~traj.left], kind="stable")
         self._admitted += len(present) - len(agents)
-        self._time_s = t0 + self.config.step_s
-        self._step += 1
+        self._clock_s += self.config.step_s
+        self._steps += ~done
 
         stay = np.flatnonzero(~traj.left)
         stay = stay[np.argsort(present[stay])]  # in active_ids order
@@ -254,8 +283,12 @@ class Simulator:
 
     def _entering(self) -> np.ndarray:
         """Ids of the aircraft that enter during the coming step (entry in (t, t + step])."""
-        upto = int(np.searchsorted(self._entry_sorted, self.time_s + self.config.step_s, side="right"))
+        upto = int(np.searchsorted(self._key_sorted, self._clock_s + self.config.step_s, side="right"))
         return self._order[self._admitted : upto]
+
+    def _t0(self, ids: np.ndarray) -> np.ndarray:
+        """[N] the current time of the scenario of each aircraft."""
+        return self._clock_s + self._clock_offset_s[self.scenario_of[ids]]
 
     def _fly(self, ids: np.ndarray, offset: np.ndarray) -> Trajectory:
         cfg = self.config
@@ -266,7 +299,7 @@ class Simulator:
             self.seg[ids],
             offset,
             self.entry_s[ids],
-            self.time_s,
+            self._t0(ids),
             cfg.step_s,
             cfg.substeps,
             self._window,
@@ -303,7 +336,7 @@ class Simulator:
                 tb.sample_units(j),
                 tb.altitude_m[j],
                 (tb.start_s[j], tb.end_s[j]),
-                self.time_s,
+                ta.t0_s[i],
                 cfg.substep_s,
                 cfg.separation_m,
                 vertical,
@@ -323,7 +356,7 @@ class Simulator:
         """Unweighted (km behind schedule at the step's end, (v − v0)² in (m/s)²) of ``ids``,
         from their state at the step's start and their trajectory ``traj``."""
         flight = self.flight_of[ids]
-        sched = self.routes.scheduled_distance(flight, np.full(len(ids), self.time_s + self.config.step_s))
+        sched = self.routes.scheduled_distance(flight, traj.t0_s + self.config.step_s)
         behind_km = np.maximum(sched - traj.dist_m, 0.0) / 1000.0
         if self.config.reward.fuel_centre == "mean":
             v0 = self.routes.mean_speed_mps[flight]
@@ -352,7 +385,7 @@ class Simulator:
             flight,
             kin,
             self.routes.total_dist_m[flight] - dist,
-            self.time_s - self.routes.scheduled_time(seg, dist),
+            self._t0(ids) - self.routes.scheduled_time(seg, dist),
             tree,
             cfg.n_neighbours,
             cfg.neighbourhood_radius_m,
@@ -362,16 +395,18 @@ class Simulator:
         within = np.bincount(i, minlength=len(ids)) + np.bincount(j, minlength=len(ids))
         return obs, within
 
-    def _done(self) -> np.ndarray:
+    def _ended(self) -> tuple[np.ndarray, np.ndarray]:
+        """[B] done (every flight has left) and truncated (horizon cap reached first)."""
         left = np.bincount(self.scenario_of[self.status == LEFT], minlength=self.n_scenarios)
-        return left == self.n_flights
+        done = left == self.n_flights
+        return done, ~done & (self._steps >= self.config.max_steps)
 
     def _result(self, obs: Observation, transition: Transition | None, pairs: np.ndarray) -> StepResult:
         counts = np.bincount(self.scenario_of * 3 + self.status, minlength=3 * self.n_scenarios).reshape(-1, 3)
         done = counts[:, LEFT] == self.n_flights
         return StepResult(
-            step=self._step,
-            time_s=self._time_s,
+            steps=self._steps.copy(),
+            time_s=self.time_s,
             observation=obs,
             transition=transition,
             waiting=counts[:, WAITING],
@@ -379,7 +414,7 @@ class Simulator:
             left=counts[:, LEFT],
             conflict_pairs=pairs,
             done=done,
-            truncated=~done & (self._step >= self.config.max_steps),
+            truncated=~done & (self._steps >= self.config.max_steps),
         )
 
 
