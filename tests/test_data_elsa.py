@@ -186,5 +186,5 @@ def test_windows_line_ends_and_an_empty_day(tmp_path, m1_lines):
     crlf = tmp_path / "crlf.dat"
     crlf.write_bytes(("1\tNflights\r\n" + m1_lines[1] + "\r\n").encode())
     assert read_elsa_m1(crlf).points_per_flight.tolist() == [7]
-    with pytest.raises(DataFormatError, match="no flights"):
+    with pytest.raises(DataFormatError, match="no flights with points"):
         read_elsa_m1(write_copy(tmp_path, ["0\tNflights", ""]))

@@ -8,7 +8,7 @@ import pytest
 
 from torchrl_atc.data import REGIONS, Box, DataFormatError, FlightPlans, active_counts, load_source, read_so6, region
 from torchrl_atc.data.so6 import MAX_SPEED_MPS
-from torchrl_atc.geodesy import FLIGHT_LEVEL_M
+from torchrl_atc.geodesy import FLIGHT_LEVEL_M, central_angle, from_unit_vectors, to_unit_vectors
 
 JAN1 = 1514764800.0  # 2018-01-01T00:00:00Z
 COUNT_TOLERANCE = 0.02  # relative, on our own measured counts
@@ -120,7 +120,7 @@ def test_reference_point_selections_are_reproduced(europe_raw, name, flights, pe
     assert n == pytest.approx(flights_floor, rel=0.03) and p == pytest.approx(peak_floor, abs=2)
 
 
-@pytest.mark.parametrize("name, flights, distinct, peak", [("italy", 2929, 2852, 121), ("iberia", 1996, 1935, 88)])
+@pytest.mark.parametrize("name, flights, distinct, peak", [("italy", 2895, 2819, 119), ("iberia", 1996, 1935, 88)])
 def test_region_cut_counts(data_dir, name, flights, distinct, peak):
     """Our cut also keeps flights crossing the box between two points: more than a point selection."""
     plans = load_source(f"so6:{name}", data_dir)
@@ -143,6 +143,23 @@ def test_region_cut_stays_inside_and_above_the_floor(data_dir, name):
     assert parts and all(f.split("#")[0] in set(plans.flight_id) for f in parts)
 
 
+def test_cut_points_lie_on_the_great_circles_of_the_file(data_dir):
+    """Every cut point of the Italy cut lies on its source segment's great circle (to 1 m)."""
+    whole = load_source("so6", data_dir, floor_fl=None)  # same cleaning, uncut
+    cut = load_source("so6:italy", data_dir)
+    src_flight = {f: i for i, f in enumerate(whole.flight_id)}
+    for f in range(0, cut.n_flights, 97):  # a sample of ~30 flights
+        i = src_flight[cut.flight_id[f].split("#")[0]]
+        src = slice(whole.offsets[i], whole.offsets[i + 1])
+        su = to_unit_vectors(np.radians(whole.lat_deg[src]), np.radians(whole.lon_deg[src]))
+        st = whole.time_s[src]
+        for p in (cut.offsets[f], cut.offsets[f + 1] - 1):
+            k = np.clip(np.searchsorted(st, cut.time_s[p], side="right") - 1, 0, len(st) - 2)
+            q = to_unit_vectors(np.radians(cut.lat_deg[p]), np.radians(cut.lon_deg[p]))
+            detour = central_angle(su[k], q) + central_angle(q, su[k + 1]) - central_angle(su[k], su[k + 1])
+            assert detour * 6.371e6 < 1.0
+
+
 def test_floor_changes_the_europe_count(data_dir):
     plans = load_source("so6", data_dir)
     assert plans.n_flights == pytest.approx(10546, rel=COUNT_TOLERANCE)
@@ -157,7 +174,11 @@ def test_segment_is_cut_at_the_box_edge(tmp_path):
     plans = read_so6(path, region="italy")
     assert plans.n_flights == 1 and list(plans.flight_id) == ["7"]
     np.testing.assert_allclose(plans.lon_deg, [6.0, 8.0, 10.0])
-    np.testing.assert_allclose(plans.lat_deg, 42.0)
+    # the cut point is on the great circle (42N 4E -> 42N 8E), which the simulator flies: at
+    # its midpoint by symmetry, 1.9 km north of the parallel
+    u, v = to_unit_vectors(np.radians([42.0, 42.0]), np.radians([4.0, 8.0]))
+    mid_lat, _ = from_unit_vectors(u + v)
+    np.testing.assert_allclose(plans.lat_deg, [np.degrees(mid_lat), 42.0, 42.0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(plans.time_s - JAN1, [10 * 3600 + 20 * 60, 10 * 3600 + 40 * 60, 10 * 3600 + 50 * 60])
     np.testing.assert_allclose(plans.altitude_m, 350 * FLIGHT_LEVEL_M)
     assert plans.callsign[0] == "ABC123" and plans.aircraft_type[0] == "A320"

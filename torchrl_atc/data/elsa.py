@@ -60,9 +60,9 @@ def read_elsa_m1(path: str | Path) -> FlightPlans:
         point_index.append(np.arange(1, n + 1))
     if len(ids) != n_declared:
         raise DataFormatError(path, 1, "n_flights", f"the header says {n_declared} flights, the file has {len(ids)}")
-    if not ids:
-        raise DataFormatError(path, 1, "n_flights", "the file holds no flights")
-    where = (np.concatenate(point_line or [np.zeros(0, int)]), np.concatenate(point_index or [np.zeros(0, int)]))
+    if not points:
+        raise DataFormatError(path, 1, "n_flights", "the file holds no flights with points")
+    where = (np.concatenate(point_line), np.concatenate(point_index))  # each point's line, index in it
     lat, lon, fl, time_s = _points(path, np.array(points, dtype=str), *where)
     offsets = np.concatenate(([0], np.cumsum(n_points))).astype(np.int64)
     _check_time_order(path, time_s, offsets, *where)

@@ -29,7 +29,8 @@ class FlightPlans:
         altitude_m: [P] float64 metres above mean sea level (flight level × 30.48 m).
         time_s: [P] float64 scheduled time at the point, seconds since the Unix epoch (UTC).
         source: a human-readable description of where the day came from.
-        dropped: why flights of the source were left out, and how many for each reason.
+        dropped: why flights of the source were left out, and how many for each reason
+            (keys ending in ``_points`` count points a reader removed, not flights).
     """
 
     flight_id: np.ndarray

@@ -1,8 +1,8 @@
 """Latitude/longitude boxes that select the part of a day of traffic a study simulates.
 
-A box is closed (its edges belong to it) and axis-aligned in degrees, so a flight segment,
-interpolated linearly in latitude and longitude, crosses an edge at exactly one parameter
-value: cutting a route at the box is exact in that parametrisation. Named boxes:
+A box is closed (its edges belong to it) and axis-aligned in degrees: its edges are
+parallels and meridians, which a great-circle segment crosses at points found in closed
+form (see :mod:`torchrl_atc.data.so6`). Named boxes:
 
 - ``italy``: lat 37–47, lon 6–19 (the Italian peninsula and the Tyrrhenian/Adriatic seas,
   the airspace of the paper's reference day);

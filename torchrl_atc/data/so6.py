@@ -17,17 +17,17 @@ Cleaning, in this order, vectorised over the whole day:
 2. Position spikes: the sample has single points displaced by hundreds of km, flown "in"
    10 s. A point whose segments in and out are both faster than :data:`MAX_SPEED_MPS`
    while its neighbours are joined at a plausible speed, or a first/last point whose only
-   segment is that fast, is removed (``position_spike_points``, a count of points); a
+   segment is that fast while the next one is not, is removed (``position_spike_points``, a count of points); a
    flight still holding a segment that fast is dropped (``implausible_speed``).
 3. Altitude: a running median of ``median_kernel`` points along each flight's flight
    levels (edges replicated) removes one-point spikes such as FL344→83→344.
 4. Region and en-route floor: every segment is cut to its part inside the box and at or
-   above ``floor_fl``, interpolating latitude, longitude, altitude and time linearly along
-   it (exact for the box, whose edges are lines of constant latitude or longitude; at most
-   about 0.3 % off a great circle over a few hundred km). A flight that leaves and
-   re-enters becomes several flights, the k-th part (k >= 2) with id ``FLIGHT_ID#k``.
-   ``outside_region`` counts flights with no part in the box, ``below_floor`` those in it
-   only below the floor.
+   above ``floor_fl``. Segments are great-circle arcs flown at constant speed, as the
+   simulator flies them, so a cut point lies on the arc where it crosses the box edge (or
+   the floor), with time and altitude interpolated linearly in distance along it. A
+   flight that leaves and re-enters becomes several flights, the k-th part (k >= 2) with
+   id ``FLIGHT_ID#k``. ``outside_region`` counts flights with no part in the box,
+   ``below_floor`` those in it only below the floor.
 5. Degenerate parts: ``zero_duration`` (first and last times equal), then repeated times
    merged and flights under 2 points dropped (:meth:`FlightPlans.from_points`).
 
@@ -44,7 +44,7 @@ import numpy as np
 from torchrl_atc.data.errors import DataFormatError
 from torchrl_atc.data.flightplan import FlightPlans
 from torchrl_atc.data.regions import EVERYWHERE, Box, region as as_region
-from torchrl_atc.geodesy import FLIGHT_LEVEL_M, haversine_m
+from torchrl_atc.geodesy import FLIGHT_LEVEL_M, central_angle, from_unit_vectors, haversine_m, to_unit_vectors
 
 COLUMNS = (
     "segment_id", "origin", "destination", "aircraft_type", "t_begin", "t_end", "fl_begin", "fl_end",
@@ -345,13 +345,59 @@ def _clip_halfline(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def _clip_box(lat0, lon0, lat1, lon1, box: Box) -> tuple[np.ndarray, np.ndarray]:
-    """Parameter interval [lo, hi] of each segment (linear in lat/lon) inside the box."""
-    lo, hi = np.zeros(len(lat0)), np.ones(len(lat0))
+    """[4, N] parameter intervals [lo, hi] of each segment, taken linear in lat/lon, on the
+    inner side of each box edge (0 south, 1 north, 2 west, 3 east)."""
     dlat, dlon = lat1 - lat0, lon1 - lon0
-    for a, b in ((lat0 - box.lat_min, dlat), (box.lat_max - lat0, -dlat), (lon0 - box.lon_min, dlon), (box.lon_max - lon0, -dlon)):
-        l, h = _clip_halfline(a, b)
-        lo, hi = np.maximum(lo, l), np.minimum(hi, h)
-    return lo, hi
+    bounds = [_clip_halfline(a, b) for a, b in ((lat0 - box.lat_min, dlat), (box.lat_max - lat0, -dlat),
+                                                 (lon0 - box.lon_min, dlon), (box.lon_max - lon0, -dlon))]
+    return np.stack([l for l, _ in bounds]), np.stack([h for _, h in bounds])
+
+
+def _arcs(lat0, lon0, lat1, lon1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Great-circle arcs between points: start unit vectors u [N, 3], unit tangents w [N, 3]
+    at u towards the end (0 for a zero-length arc) and arc angles [N] (rad). The arc is
+    ``u cos(theta) + w sin(theta)`` for ``theta`` in [0, angle], as the simulator flies it."""
+    u = to_unit_vectors(np.radians(lat0), np.radians(lon0))
+    v = to_unit_vectors(np.radians(lat1), np.radians(lon1))
+    tangent = v - np.einsum("ij,ij->i", u, v)[:, None] * u
+    norm = np.linalg.norm(tangent, axis=1, keepdims=True)
+    return u, np.divide(tangent, norm, out=np.zeros_like(tangent), where=norm > 0), central_angle(u, v)
+
+
+def _arc_crossing(u, w, angle, normal, c, guess):
+    """Arc fraction in [0, 1] where an arc meets the plane ``p . normal = c``, the root
+    nearest ``guess`` (an arc fraction); ``guess`` where the arc never meets it."""
+    a, b = u @ normal, w @ normal
+    r = np.hypot(a, b)
+    ok = (angle > 0) & (r > 0) & (np.abs(c) <= r)
+    half = np.arccos(np.clip(c / np.where(ok, r, 1.0), -1.0, 1.0))
+    target = guess * angle
+    best = np.full(len(u), np.inf)
+    theta = target.copy()
+    for root in (np.arctan2(b, a) + half, np.arctan2(b, a) - half):
+        off = np.angle(np.exp(1j * (root - target)))  # wrapped to (-pi, pi]
+        closer = ok & (np.abs(off) < best)
+        theta, best = np.where(closer, target + off, theta), np.where(closer, np.abs(off), best)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(ok, np.clip(theta / angle, 0.0, 1.0), guess)
+
+
+def _clip_box_on_arcs(lat0, lon0, lat1, lon1, arcs, box: Box) -> tuple[np.ndarray, np.ndarray]:
+    """Arc-fraction interval [lo, hi] of each great-circle segment inside the box.
+
+    Each edge crossing found on the straight lat/lon line is moved to where the great
+    circle crosses that edge, then the edges are combined. A great circle that bulges out
+    across an edge and back between two points (at most L² tan(lat) / 8R, 5 km for a 500 km
+    segment at 45°) is kept whole."""
+    u, w, angle = arcs
+    los, his = _clip_box(lat0, lon0, lat1, lon1, box)
+    planes = [(np.array([0.0, 0.0, 1.0]), np.sin(np.radians(lat))) for lat in (box.lat_min, box.lat_max)]
+    planes += [(np.array([-np.sin(np.radians(lon)), np.cos(np.radians(lon)), 0.0]), 0.0) for lon in (box.lon_min, box.lon_max)]
+    for bounds in (los, his):
+        for edge, (normal, c) in enumerate(planes):
+            m = (bounds[edge] > 0) & (bounds[edge] < 1)
+            bounds[edge, m] = _arc_crossing(u[m], w[m], angle[m], normal, c, bounds[edge, m])
+    return los.max(axis=0), his.min(axis=0)
 
 
 def _cut(pts: dict[str, np.ndarray], box: Box, floor_fl: float | None, n_flights: int):
@@ -364,7 +410,8 @@ def _cut(pts: dict[str, np.ndarray], box: Box, floor_fl: float | None, n_flights
     flight = pts["flight"]
     a = np.flatnonzero(np.append(_same_as_previous(flight)[1:], False))  # segment a -> a + 1
     b = a + 1
-    lo, hi = _clip_box(pts["lat"][a], pts["lon"][a], pts["lat"][b], pts["lon"][b], box)
+    arcs = _arcs(pts["lat"][a], pts["lon"][a], pts["lat"][b], pts["lon"][b])
+    lo, hi = _clip_box_on_arcs(pts["lat"][a], pts["lon"][a], pts["lat"][b], pts["lon"][b], arcs, box)
     in_box = lo < hi
     if floor_fl is not None:
         lo_fl, hi_fl = _clip_halfline(pts["fl"][a] - floor_fl, pts["fl"][b] - pts["fl"][a])
@@ -382,6 +429,7 @@ def _cut(pts: dict[str, np.ndarray], box: Box, floor_fl: float | None, n_flights
     # A part is a run of kept segments joined end (s = 1) to start (s = 0).
     k = np.flatnonzero(kept)
     a, b, lo, hi = a[k], b[k], lo[k], hi[k]
+    u, w, angle = (x[k] for x in arcs)
     joins = np.zeros(len(k), dtype=bool)
     joins[1:] = (b[:-1] == a[1:]) & (hi[:-1] == 1.0) & (lo[1:] == 0.0)
     part_of_seg = np.cumsum(~joins) - 1
@@ -396,7 +444,13 @@ def _cut(pts: dict[str, np.ndarray], box: Box, floor_fl: float | None, n_flights
     by = np.lexsort((at_end, seg))
     seg, at_end = seg[by], at_end[by]
     s = np.where(at_end, hi[seg], lo[seg])
-    parts = {name: (1.0 - s) * pts[name][a[seg]] + s * pts[name][b[seg]] for name in ("lat", "lon", "fl", "t")}
-    parts["t"] = np.clip(parts["t"], pts["t"][a[seg]], pts["t"][b[seg]])  # rounding must not reorder times
+    i, j = a[seg], b[seg]
+    parts = {name: (1.0 - s) * pts[name][i] + s * pts[name][j] for name in ("fl", "t")}
+    parts["t"] = np.clip(parts["t"], pts["t"][i], pts["t"][j])  # rounding must not reorder times
+    theta = (s * angle[seg])[:, None]
+    lat, lon = (np.degrees(x) for x in from_unit_vectors(u[seg] * np.cos(theta) + w[seg] * np.sin(theta)))
+    inner = (s > 0) & (s < 1)  # cut points; the others are the file's points, kept exactly
+    parts["lat"] = np.where(inner, np.clip(lat, box.lat_min, box.lat_max), np.where(s == 0, pts["lat"][i], pts["lat"][j]))
+    parts["lon"] = np.where(inner, np.clip(lon, box.lon_min, box.lon_max), np.where(s == 0, pts["lon"][i], pts["lon"][j]))
     parts["part"] = part_of_seg[seg]
     return parts, part_flight, part_rank, counts
