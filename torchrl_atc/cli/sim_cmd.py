@@ -19,6 +19,16 @@ def register(groups) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_run)
 
+    p = cmds.add_parser("serve", help="serve simulator sessions over NNG (the bridge a TorchRL env talks to)")
+    p.add_argument(
+        "--listen",
+        default=None,
+        help="ipc://PATH or tcp://HOST:PORT (tcp://:PORT binds 127.0.0.1); default: a private ipc socket",
+    )
+    p.add_argument("--parent-pid", type=int, default=None, help="exit when this process dies (set by spawners)")
+    p.add_argument("--max-frame-mb", type=float, default=256.0, help="largest request frame accepted")
+    p.set_defaults(func=_serve)
+
 
 def config_from(args) -> SimConfig:
     """The simulator config that the shared simulator options (see ``add_sim_options``) ask for."""
@@ -32,6 +42,13 @@ def scenario_shifts(plans, split: str, n: int):
     if split == "day":
         return np.zeros((n, plans.n_flights))
     return ScenarioSet.of_split(plans, split).shifts_batch(np.arange(n))
+
+
+def _serve(args) -> int:
+    from torchrl_atc.bridge.server import serve
+
+    serve(args.listen, parent_pid=args.parent_pid, max_frame_bytes=int(args.max_frame_mb * 2**20))
+    return 0
 
 
 def _run(args) -> int:

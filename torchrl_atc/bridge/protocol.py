@@ -1,0 +1,170 @@
+"""The wire format between the simulator server and its clients (version 1). Never pickle.
+
+A frame is one NNG message::
+
+    header   "<4sHHII"  magic b"TATC", protocol version, message kind, meta length, array count
+    meta     UTF-8 JSON object (scalars and names: configuration, shapes of nothing big)
+    arrays   for each: "<HBB" name length, dtype code, ndim; ndim × "<Q" shape; the name
+             (UTF-8); zero padding to a multiple of 8; the raw little-endian data
+
+Arrays are decoded without copying (``np.frombuffer`` on the received message). Every frame
+is validated before use: magic, version, known kind, lengths that add up exactly to the
+frame, known dtypes, shapes within limits. A bad frame raises :class:`ProtocolError`,
+which the server answers with an ``ERROR`` frame and then goes on serving.
+
+Requests and their replies (a reply has the request's kind | ``REPLY``):
+
+    HELLO      -> server name and version (a client's first message)
+    CONFIGURE  meta: source, split, scenarios, batch, reward, seed, options -> day and layout
+    SEED       meta: seed -> the order in which scenarios are drawn restarts from it
+    RESET      arrays: which [B] bool (optional) -> the observation of the whole batch
+    STEP       arrays: action [B, S] int8 -> the transition and the next observation
+    LOOKAHEAD  -> global next-step reward of each slot's three actions [B, S, 3]
+    SHUTDOWN   -> the server replies, then exits
+    ERROR      meta: message (a reply only)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MAGIC = b"TATC"
+VERSION = 1
+HELLO, CONFIGURE, SEED, RESET, STEP, LOOKAHEAD, SHUTDOWN, ERROR = 1, 2, 3, 4, 5, 6, 7, 15
+REPLY = 0x80
+KIND_NAMES = {
+    HELLO: "HELLO", CONFIGURE: "CONFIGURE", SEED: "SEED", RESET: "RESET", STEP: "STEP",
+    LOOKAHEAD: "LOOKAHEAD", SHUTDOWN: "SHUTDOWN", ERROR: "ERROR",
+}
+
+MAX_FRAME_BYTES = 256 * 2**20
+MAX_META_BYTES = 2**20
+MAX_ARRAYS = 64
+MAX_NDIM = 6
+
+_HEADER = struct.Struct("<4sHHII")
+_ARRAY_HEAD = struct.Struct("<HBB")
+_DTYPES = [np.dtype(d) for d in ("<i1", "<i2", "<i4", "<i8", "<u1", "<f4", "<f8", "|b1")]
+_DTYPE_CODE = {d: i for i, d in enumerate(_DTYPES)}
+
+
+class ProtocolError(ValueError):
+    """A frame that does not follow the protocol (truncated, oversized, unknown, ...)."""
+
+
+class VersionMismatch(ProtocolError):
+    """The peer speaks another protocol version."""
+
+
+class RemoteError(RuntimeError):
+    """The server answered a request with an ERROR frame."""
+
+
+@dataclass
+class Message:
+    """A decoded frame: its kind, its JSON meta and its named arrays."""
+
+    kind: int
+    meta: dict = field(default_factory=dict)
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        base = KIND_NAMES.get(self.kind & ~REPLY, f"kind {self.kind}")
+        return base + (" reply" if self.kind & REPLY and self.kind != ERROR else "")
+
+
+def encode(msg: Message) -> bytes:
+    """The frame of ``msg`` (arrays are converted to little-endian, C order)."""
+    meta = json.dumps(msg.meta, separators=(",", ":")).encode()
+    if len(meta) > MAX_META_BYTES:
+        raise ProtocolError(f"meta of {len(meta)} bytes exceeds {MAX_META_BYTES}")
+    if len(msg.arrays) > MAX_ARRAYS:
+        raise ProtocolError(f"{len(msg.arrays)} arrays exceed {MAX_ARRAYS}")
+    parts = [_HEADER.pack(MAGIC, VERSION, msg.kind, len(meta), len(msg.arrays)), meta]
+    size = _HEADER.size + len(meta)
+    for name, array in msg.arrays.items():
+        a = np.asarray(array)
+        dtype = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
+        if dtype not in _DTYPE_CODE:
+            raise ProtocolError(f"array {name!r} has unsupported dtype {a.dtype}")
+        if a.ndim > MAX_NDIM:
+            raise ProtocolError(f"array {name!r} has {a.ndim} dimensions, more than {MAX_NDIM}")
+        data = np.ascontiguousarray(a, dtype=dtype).tobytes()
+        name_b = name.encode()
+        head = _ARRAY_HEAD.pack(len(name_b), _DTYPE_CODE[dtype], a.ndim) + struct.pack(f"<{a.ndim}Q", *a.shape) + name_b
+        size += len(head)
+        pad = -size % 8
+        parts += [head, b"\0" * pad, data]
+        size += pad + len(data)
+    if size > MAX_FRAME_BYTES:
+        raise ProtocolError(f"frame of {size} bytes exceeds {MAX_FRAME_BYTES}")
+    return b"".join(parts)
+
+
+def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYTES) -> Message:
+    """The message in ``frame``, validated; raises :class:`ProtocolError` on any defect.
+
+    The arrays view ``frame``'s memory: writable if it is a bytearray, read-only else."""
+    buf = memoryview(frame)
+    if len(buf) > max_bytes:
+        raise ProtocolError(f"frame of {len(buf)} bytes exceeds the limit of {max_bytes}")
+    if len(buf) < _HEADER.size:
+        raise ProtocolError(f"frame of {len(buf)} bytes is shorter than the {_HEADER.size}-byte header")
+    magic, version, kind, meta_len, n_arrays = _HEADER.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise ProtocolError(f"bad magic {bytes(magic)!r}, expected {MAGIC!r}")
+    if version != VERSION:
+        raise VersionMismatch(f"peer speaks protocol version {version}, this side speaks {VERSION}")
+    if kind & ~REPLY not in KIND_NAMES:
+        raise ProtocolError(f"unknown message kind {kind}")
+    if meta_len > MAX_META_BYTES or n_arrays > MAX_ARRAYS:
+        raise ProtocolError(f"meta of {meta_len} bytes or {n_arrays} arrays exceed the limits")
+    pos = _HEADER.size
+    if pos + meta_len > len(buf):
+        raise ProtocolError("frame truncated inside its meta")
+    try:
+        meta = json.loads(bytes(buf[pos : pos + meta_len]).decode()) if meta_len else {}
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ProtocolError(f"meta is not UTF-8 JSON: {exc}") from None
+    if not isinstance(meta, dict):
+        raise ProtocolError("meta must be a JSON object")
+    pos += meta_len
+    arrays = {}
+    for index in range(n_arrays):
+        if pos + _ARRAY_HEAD.size > len(buf):
+            raise ProtocolError(f"frame truncated in the header of array {index}")
+        name_len, code, ndim = _ARRAY_HEAD.unpack_from(buf, pos)
+        pos += _ARRAY_HEAD.size
+        if code >= len(_DTYPES) or ndim > MAX_NDIM:
+            raise ProtocolError(f"array {index} has dtype code {code} or {ndim} dimensions, not allowed")
+        if pos + 8 * ndim + name_len > len(buf):
+            raise ProtocolError(f"frame truncated in the header of array {index}")
+        shape = struct.unpack_from(f"<{ndim}Q", buf, pos)
+        pos += 8 * ndim
+        try:
+            name = bytes(buf[pos : pos + name_len]).decode()
+        except UnicodeDecodeError:
+            raise ProtocolError(f"array {index} has a name that is not UTF-8") from None
+        pos += name_len
+        pos += -pos % 8
+        dtype = _DTYPES[code]
+        count = math.prod(shape)
+        nbytes = count * dtype.itemsize
+        if nbytes > len(buf) - pos:
+            raise ProtocolError(f"array {name!r} of shape {shape} runs past the end of the frame")
+        arrays[name] = np.frombuffer(buf, dtype=dtype, count=count, offset=pos).reshape(shape)
+        pos += nbytes
+    if pos != len(buf):
+        raise ProtocolError(f"{len(buf) - pos} stray bytes after the last array")
+    return Message(kind, meta, arrays)
+
+
+def error(message: str) -> bytes:
+    """An ERROR frame carrying ``message``."""
+    return encode(Message(ERROR, {"message": message}))
