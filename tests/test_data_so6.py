@@ -337,3 +337,16 @@ def test_empty_file_and_empty_cut(tmp_path):
     rows = route("1", [(100000, 350, 42.0, 8.0), (101000, 350, 42.0, 9.0)])
     nothing = read_so6(write(tmp_path, rows), region="box:-10,-5,0,5")
     assert nothing.n_flights == 0 and nothing.dropped["outside_region"] == 1
+
+
+def test_the_edge_the_great_circle_crosses_first_bounds_the_cut(tmp_path):
+    """45.2N 8.1E -> 50.0N 2.1E: the straight lat/lon line leaves Italy's box west of 6E, the
+    great circle (bulging north) leaves it through 47N first."""
+    plans = read_so6(write(tmp_path, route("1", [(100000, 350, 45.225965, 8.067515), (104000, 350, 49.976074, 2.124264)])), region="italy")
+    assert plans.n_points == 2
+    assert plans.lat_deg[1] == pytest.approx(47.0, abs=1e-9) and plans.lon_deg[1] > 6.0
+    u = to_unit_vectors(np.radians([45.225965, plans.lat_deg[1], 49.976074]), np.radians([8.067515, plans.lon_deg[1], 2.124264]))
+    detour = central_angle(u[0], u[1]) + central_angle(u[1], u[2]) - central_angle(u[0], u[2])
+    assert detour * 6.371e6 < 1e-3
+    fraction = central_angle(u[0], u[1]) / central_angle(u[0], u[2])
+    assert plans.time_s[1] - plans.time_s[0] == pytest.approx(fraction * 2400.0, abs=1e-6)

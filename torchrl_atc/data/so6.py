@@ -271,6 +271,7 @@ def _same_as_previous(label: np.ndarray) -> np.ndarray:
 
 
 def _select(pts: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
+    """The points where ``keep`` is True (every per-point array alike)."""
     return {name: values[keep] for name, values in pts.items()}
 
 
@@ -375,7 +376,7 @@ def _arc_crossing(u, w, angle, normal, c, guess):
     best = np.full(len(u), np.inf)
     theta = target.copy()
     for root in (np.arctan2(b, a) + half, np.arctan2(b, a) - half):
-        off = np.angle(np.exp(1j * (root - target)))  # wrapped to (-pi, pi]
+        off = (root - target + np.pi) % (2 * np.pi) - np.pi  # from the guess, wrapped to [-pi, pi)
         closer = ok & (np.abs(off) < best)
         theta, best = np.where(closer, target + off, theta), np.where(closer, np.abs(off), best)
     with np.errstate(divide="ignore", invalid="ignore"):
