@@ -1,0 +1,264 @@
+"""``ATCEnv``: the air traffic simulator as a multi-agent TorchRL environment.
+
+Layout, by TorchRL's multi-agent conventions (B = ``num_scenarios``, S = slots)::
+
+    ("aircraft", "local")        [B, S, 7]       own state (see sim.LOCAL_FEATURES), SI units
+    ("aircraft", "neighbours")   [B, S, N, 3]    N nearest: distance, range rate, altitude diff
+    ("aircraft", "grids")        [B, S, 2, 3, 3] aircraft counts, coarse and fine geohash grids
+    ("aircraft", "mask")         [B, S]          True where a slot holds an airborne aircraft
+    ("aircraft", "flight")       [B, S]          the slot's flight index in the day, -1 if empty
+    ("aircraft", "action")       [B, S]          0 slow down, 1 keep, 2 speed up
+    ("aircraft", "reward")       [B, S, 1]       the slot's aircraft's reward for the step
+    ("aircraft", "reward_terms") [B, S, 4]       conflict, congestion, delay, fuel (weighted)
+    ("aircraft", "conflict")     [B, S]          lost separation during the step
+    ("aircraft", "done"/"terminated") [B, S, 1]  the aircraft left (done also at the horizon)
+    "done"/"terminated"/"truncated"   [B, 1]     the scenario's day is over / capped
+    "scenario" [B], "time_s" [B, 1]              which scenario of the split, its clock
+
+A slot keeps its aircraft from entry to exit and never carries two aircraft in one
+transition. Padded slots hold zeros. Finished scenarios are reset one by one (TorchRL's
+partial reset), each drawing the next scenario of the split in a seeded order.
+
+Backends: ``"spawn"`` starts a private simulator server process (ipc) and talks to it over
+NNG; ``"connect"`` talks to a running ``torchrl-atc sim serve`` at ``url``; ``"inproc"``
+runs the session in this process (for debugging and to measure the bridge). All three give
+the same observations, rewards and seeds.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+GROUP = "aircraft"
+BACKENDS = ("spawn", "connect", "inproc")
+
+
+def open_session(backend: str, url: str | None, timeout_s: float):
+    """A simulator session: in this process, or a client of a (spawned) server."""
+    if backend == "inproc":
+        from torchrl_atc.bridge.service import SimService
+
+        return SimService()
+    if backend == "spawn":
+        from torchrl_atc.bridge.client import spawn
+
+        return spawn(url, timeout_s=timeout_s)
+    if backend == "connect":
+        if url is None:
+            raise ValueError("backend='connect' needs the server's url=")
+        from torchrl_atc.bridge.client import SimClient
+
+        return SimClient(url, timeout_s=timeout_s)
+    raise ValueError(f"unknown backend {backend!r}; choose from {BACKENDS}")
+
+
+class ATCEnv(EnvBase):
+    """En-route air traffic control on a real day, B scenarios at once.
+
+    Args:
+        source: ``elsa``, ``so6``, ``so6:REGION`` or a file (default: ELSA when its file is
+            in the data directory, else ``so6:italy``).
+        split: scenario split to draw from (``train``, ``validation``, ``test``).
+        scenarios: indices into the split to draw from (default: all of it).
+        num_scenarios: B, scenarios stepped at once.
+        reward: reward preset (``high``, ``medium``, ``low``, ``conflict_only``).
+        backend: ``spawn`` (default), ``connect`` or ``inproc``.
+        url: server address for ``connect``; for ``spawn``, where the child listens.
+        seed: seed of the order in which scenarios are drawn.
+        slots: slots per scenario (default: enough for every scenario of the pool).
+        sim_options: :class:`~torchrl_atc.sim.SimConfig` fields to override.
+        lookahead: also observe ("aircraft", "lookahead") [B, S, 3], each slot's global
+            next-step reward for its three actions with the others keeping their speed
+            (what local search needs; one more request per step).
+        timeout_s: the longest one request to the simulator may take.
+        data_dir: the data directory (default ``$TORCHRL_ATC_DATA`` or the user cache).
+    """
+
+    def __init__(
+        self,
+        source: str | None = None,
+        *,
+        split: str = "train",
+        scenarios: list[int] | None = None,
+        num_scenarios: int = 1,
+        reward: str = "medium",
+        backend: str = "spawn",
+        url: str | None = None,
+        seed: int = 0,
+        slots: int | None = None,
+        sim_options: dict | None = None,
+        lookahead: bool = False,
+        timeout_s: float = 60.0,
+        data_dir: str | Path | None = None,
+        device: str | torch.device = "cpu",
+    ):
+        from torchrl_atc.data import data_dir as resolve_data_dir
+        from torchrl_atc.data import default_source
+
+        super().__init__(batch_size=torch.Size([num_scenarios]), device=device)
+        root = resolve_data_dir(data_dir)
+        self.settings = {
+            "source": source or default_source(root),
+            "data_dir": str(root),
+            "split": split,
+            "scenarios": None if scenarios is None else [int(i) for i in scenarios],
+            "batch": int(num_scenarios),
+            "reward": reward,
+            "seed": int(seed),
+            "slots": slots,
+            "options": dict(sim_options or {}),
+        }
+        self.backend = backend
+        self.with_lookahead = lookahead
+        self._session = open_session(backend, url, timeout_s)
+        try:
+            self.layout = self._session.configure(self.settings)
+        except Exception:
+            self._close_session()
+            raise
+        self.n_slots = self.layout["slots"]
+        self._last: TensorDictBase | None = None
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        b, s = self.batch_size[0], self.n_slots
+        n_nb = self.layout["n_neighbours"]
+        n_local, n_nb_feat = len(self.layout["local_features"]), len(self.layout["neighbour_features"])
+        n_terms = len(self.layout["reward_terms"])
+        flag = dict(n=2, dtype=torch.bool, device=self.device)
+        group = Composite(
+            local=Unbounded((b, s, n_local), device=self.device),
+            neighbours=Unbounded((b, s, n_nb, n_nb_feat), device=self.device),
+            grids=Unbounded((b, s, 2, 3, 3), device=self.device),
+            mask=Categorical(shape=(b, s), **flag),
+            flight=Unbounded((b, s), dtype=torch.int64, device=self.device),
+            reward_terms=Unbounded((b, s, n_terms), device=self.device),
+            conflict=Categorical(shape=(b, s), **flag),
+            shape=(b, s),
+            device=self.device,
+        )
+        if self.with_lookahead:
+            group["lookahead"] = Unbounded((b, s, 3), dtype=torch.float64, device=self.device)
+        self.observation_spec = Composite(
+            {GROUP: group},
+            scenario=Unbounded((b,), dtype=torch.int64, device=self.device),
+            time_s=Unbounded((b, 1), dtype=torch.float64, device=self.device),
+            shape=(b,),
+            device=self.device,
+        )
+        self.action_spec = Composite(
+            {GROUP: Composite(action=Categorical(3, shape=(b, s), device=self.device), shape=(b, s))},
+            shape=(b,),
+        )
+        self.reward_spec = Composite(
+            {GROUP: Composite(reward=Unbounded((b, s, 1), device=self.device), shape=(b, s))},
+            shape=(b,),
+        )
+        self.done_spec = Composite(
+            {
+                "done": Categorical(shape=(b, 1), **flag),
+                "terminated": Categorical(shape=(b, 1), **flag),
+                "truncated": Categorical(shape=(b, 1), **flag),
+                GROUP: Composite(
+                    done=Categorical(shape=(b, s, 1), **flag),
+                    terminated=Categorical(shape=(b, s, 1), **flag),
+                    shape=(b, s),
+                ),
+            },
+            shape=(b,),
+        )
+
+    # --------------------------------------------------------------- episodes
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        which = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            which = tensordict.get("_reset").reshape(-1).cpu().numpy()
+        elif tensordict is not None and self._last is not None:
+            # only aircraft-level "_reset" signals (aircraft that left): nothing to restart
+            return self._last.clone().update(self._no_agent_done())
+        out = self._session.reset(which)
+        td = self._to_tensordict(out, step=False)
+        self._last = td
+        return td
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get((GROUP, "action")).cpu().numpy().astype(np.int8)
+        out = self._session.step(action)
+        td = self._to_tensordict(out, step=True)
+        self._last = td.exclude(("aircraft", "reward"))
+        return td
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self._session.seed(int(seed))
+
+    def lookahead(self) -> torch.Tensor:
+        """[B, S, 3] each slot's global next-step reward for its three actions."""
+        return torch.as_tensor(self._session.lookahead()["value"], device=self.device)
+
+    # -------------------------------------------------------------- internals
+    def _to_tensordict(self, out: dict, step: bool) -> TensorDictBase:
+        b, s = self.batch_size[0], self.n_slots
+
+        def t(name):
+            return torch.from_numpy(out[name]).to(self.device)
+
+        group = {
+            "local": t("local"),
+            "neighbours": t("neighbours"),
+            "grids": t("grids"),
+            "mask": t("mask"),
+            "flight": t("flight"),
+        }
+        if step:
+            group.update(
+                reward=t("reward").unsqueeze(-1),
+                reward_terms=t("reward_terms"),
+                conflict=t("conflict"),
+                done=t("agent_done").unsqueeze(-1),
+                terminated=t("agent_terminated").unsqueeze(-1),
+            )
+        else:
+            n_terms = len(self.layout["reward_terms"])
+            no_done = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)
+            group.update(
+                reward_terms=torch.zeros(b, s, n_terms, device=self.device),
+                conflict=torch.zeros(b, s, dtype=torch.bool, device=self.device),
+                done=no_done,
+                terminated=no_done.clone(),
+            )
+        if self.with_lookahead:
+            group["lookahead"] = self.lookahead()
+        return TensorDict(
+            {
+                GROUP: TensorDict(group, batch_size=(b, s), device=self.device),
+                "scenario": t("scenario"),
+                "time_s": t("time_s").unsqueeze(-1),
+                "done": t("done").unsqueeze(-1),
+                "terminated": t("terminated").unsqueeze(-1),
+                "truncated": t("truncated").unsqueeze(-1),
+            },
+            batch_size=(b,),
+            device=self.device,
+        )
+
+    def _no_agent_done(self) -> TensorDict:
+        b, s = self.batch_size[0], self.n_slots
+        zeros = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)
+        return TensorDict({GROUP: {"done": zeros, "terminated": zeros.clone()}}, batch_size=(b,))
+
+    def _close_session(self) -> None:
+        session, self._session = getattr(self, "_session", None), None
+        if session is not None and hasattr(session, "close"):
+            session.close()
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        self._close_session()
+        super().close(raise_if_closed=raise_if_closed)
