@@ -13,6 +13,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,7 @@ class SimClient:
     def __init__(self, url: str, *, timeout_s: float = 60.0, process: subprocess.Popen | None = None,
                  connect_timeout_s: float | None = None):
         self.url, self.process = url, process
+        self.timings = {"requests": 0, "encode_s": 0.0, "socket_s": 0.0, "decode_s": 0.0, "server_s": 0.0}
         # no automatic resend: a slow STEP must not be applied twice
         self._sock = pynng.Req0(resend_time=-1, recv_max_size=2 * P.MAX_FRAME_BYTES)
         self._sock.dial(url, block=False)
@@ -72,15 +74,28 @@ class SimClient:
 
     # ---------------------------------------------------------------- plumbing
     def request(self, kind: int, meta: dict | None = None, arrays: dict | None = None) -> P.Message:
-        """Send one request and return its reply; errors of the server are raised here."""
+        """Send one request and return its reply; errors of the server are raised here.
+
+        :attr:`timings` adds up where the time goes: encoding, the socket round trip
+        (which includes the server's work, ``server_s``) and decoding."""
+        t0 = time.perf_counter()
+        frame = P.encode(P.Message(kind, meta or {}, arrays or {}))
+        t1 = time.perf_counter()
         try:
-            self._sock.send(P.encode(P.Message(kind, meta or {}, arrays or {})))
+            self._sock.send(frame)
             frame = self._sock.recv()
         except pynng.Timeout:
             raise ServerUnavailable(self._why_silent()) from None
         except pynng.Closed:
             raise ServerUnavailable(f"the connection to {self.url} is closed") from None
+        t2 = time.perf_counter()
         reply = P.decode(bytearray(frame))  # a writable copy: arrays go on into torch
+        t = self.timings
+        t["requests"] += 1
+        t["encode_s"] += t1 - t0
+        t["socket_s"] += t2 - t1
+        t["decode_s"] += time.perf_counter() - t2
+        t["server_s"] += reply.meta.get("handle_s", 0.0)
         if reply.kind == P.ERROR:
             raise P.RemoteError(f"simulator server at {self.url}: {reply.meta.get('message', '?')}")
         if reply.kind != kind | P.REPLY:

@@ -25,6 +25,7 @@ POLL_MS = 200
 
 def handle(service: SimService, frame: bytes, max_frame_bytes: int = P.MAX_FRAME_BYTES) -> tuple[bytes, bool]:
     """The reply frame to one request frame, and whether the server should stop."""
+    start = time.perf_counter()
     try:
         msg = P.decode(frame, max_frame_bytes)
         if msg.kind & P.REPLY:
@@ -51,6 +52,7 @@ def handle(service: SimService, frame: bytes, max_frame_bytes: int = P.MAX_FRAME
             return P.encode(P.Message(P.SHUTDOWN | P.REPLY)), True
         else:
             raise P.ProtocolError(f"a server does not take {msg.name} requests")
+        meta["handle_s"] = time.perf_counter() - start  # lets clients split server from transport time
         return P.encode(P.Message(kind | P.REPLY, meta, arrays)), False
     except Exception as exc:  # any failure of one request is that request's answer
         return P.error(f"{type(exc).__name__}: {exc}"), False

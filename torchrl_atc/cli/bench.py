@@ -29,6 +29,14 @@ def register(groups) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_sim)
 
+    p = cmds.add_parser("env", help="a whole day through ATCEnv with a random policy: inproc against NNG")
+    add_source(p, default="elsa")
+    p.add_argument("--reward", default="medium", help="reward preset")
+    p.add_argument("--batch", type=int, default=1, help="scenarios per environment (test split)")
+    p.add_argument("--repeat", type=int, default=3, help="timed days per backend after one warm-up")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_env)
+
 
 def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int):
     rollout(sim, shifts)  # warm-up: first-touch allocations, lazy imports
@@ -63,5 +71,62 @@ def _sim(args) -> int:
         figures["batch1_day_seconds"] = single_s
         figures["batch1_aircraft_steps_per_s"] = single.aircraft_steps / single_s
         figures["speedup_vs_batch1"] = figures["aircraft_steps_per_s"] / figures["batch1_aircraft_steps_per_s"]
+    emit(figures, args.json)
+    return 0
+
+
+def _env_day(env, repeat: int):
+    """Median seconds of one day: reset, then random actions (EnvBase.rand_step) until every
+    scenario of the batch has ended once; also the step and aircraft-step counts."""
+    import torch
+    from torchrl.envs.utils import step_mdp
+
+    def day():
+        torch.manual_seed(0)
+        start = time.perf_counter()
+        td = env.reset()
+        ended = torch.zeros(env.batch_size, dtype=torch.bool)
+        steps = agent_steps = 0
+        while not ended.all():
+            agent_steps += int(td.get(("aircraft", "mask")).sum())
+            td = env.rand_step(td)
+            ended |= td.get(("next", "done")).reshape(-1)
+            td = step_mdp(td)
+            steps += 1
+        return time.perf_counter() - start, steps, agent_steps
+
+    day()  # warm-up
+    runs = [day() for _ in range(repeat)]
+    return statistics.median(r[0] for r in runs), runs[0][1], runs[0][2]
+
+
+def _env(args) -> int:
+    from torchrl_atc.envs import ATCEnv
+
+    figures = {"source": args.source, "batch": args.batch}
+    for backend in ("inproc", "spawn"):
+        env = ATCEnv(args.source, split="test", num_scenarios=args.batch, reward=args.reward,
+                     backend=backend, data_dir=args.data_dir)
+        session = env._session
+        if backend == "spawn":
+            session.timings.update(dict.fromkeys(session.timings, 0))
+        seconds, steps, agent_steps = _env_day(env, args.repeat)
+        name = "nng" if backend == "spawn" else "inproc"
+        figures[f"{name}_day_seconds"] = seconds
+        figures[f"{name}_steps_per_s"] = steps / seconds
+        figures[f"{name}_aircraft_steps_per_s"] = agent_steps / seconds
+        if backend == "spawn":
+            t = session.timings
+            days = args.repeat + 1
+            figures["nng_seconds_per_day"] = {
+                "server_simulator": t["server_s"] / days,
+                "encode": t["encode_s"] / days,
+                "decode": t["decode_s"] / days,
+                "socket_transport": (t["socket_s"] - t["server_s"]) / days,
+                "tensordict_and_torchrl": seconds - (t["socket_s"] + t["encode_s"] + t["decode_s"]) / days,
+            }
+        env.close()
+    figures["steps"] = steps
+    figures["ratio"] = figures["nng_steps_per_s"] / figures["inproc_steps_per_s"]
     emit(figures, args.json)
     return 0
