@@ -86,8 +86,8 @@ class SimClient:
             frame = self._sock.recv()
         except pynng.Timeout:
             raise ServerUnavailable(self._why_silent()) from None
-        except pynng.Closed:
-            raise ServerUnavailable(f"the connection to {self.url} is closed") from None
+        except pynng.NNGException as exc:  # the peer went away: reset, refused, closed...
+            raise ServerUnavailable(f"{self._why_silent(waited=False)} ({exc})") from None
         t2 = time.perf_counter()
         reply = P.decode(bytearray(frame))  # a writable copy: arrays go on into torch
         t = self.timings
@@ -102,8 +102,17 @@ class SimClient:
             raise P.ProtocolError(f"expected a {P.KIND_NAMES[kind]} reply, got a {reply.name}")
         return reply
 
-    def _why_silent(self) -> str:
-        waited = f"no answer from the simulator server at {self.url} within {self.timeout_s:g} s"
+    def _why_silent(self, waited: bool = True) -> str:
+        waited = (
+            f"no answer from the simulator server at {self.url} within {self.timeout_s:g} s"
+            if waited
+            else f"lost the connection to the simulator server at {self.url}"
+        )
+        if self.process is not None:
+            try:  # a dying child takes a moment to be reaped
+                self.process.wait(timeout=0.5)
+            except subprocess.TimeoutExpired:
+                pass
         if self.process is not None and self.process.poll() is not None:
             return f"{waited}: the server process {self.process.pid} exited with code {self.process.returncode}"
         return waited

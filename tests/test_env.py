@@ -1,0 +1,206 @@
+"""ATCEnv: specs on every backend, reproducibility, the slot layout, resets, TorchRL tooling."""
+
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import ObservationNorm, ParallelEnv, RewardSum, SerialEnv, TransformedEnv, VecNormV2
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_atc.bridge import RemoteError, ServerUnavailable
+from torchrl_atc.envs import ATCEnv
+from torchrl_atc.sim.slots import SlotsExhaustedError
+
+A = "aircraft"
+
+
+def make_env(**kw):
+    kw.setdefault("split", "test")
+    kw.setdefault("backend", "inproc")
+    return ATCEnv("elsa", **kw)
+
+
+def spawn_env():
+    """Module-level, so that worker processes (spawn start method) can pickle it."""
+    return ATCEnv("elsa", split="test", backend="spawn")
+
+
+@pytest.fixture
+def server_url(tmp_path):
+    url = f"ipc://{tmp_path}/sim.sock"
+    proc = subprocess.Popen([sys.executable, "-m", "torchrl_atc", "sim", "serve", "--listen", url],
+                            stderr=subprocess.DEVNULL)
+    yield url
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+@pytest.mark.parametrize("backend", ["inproc", "spawn", "connect"])
+def test_specs_hold_on_every_backend(backend, request):
+    url = request.getfixturevalue("server_url") if backend == "connect" else None
+    env = make_env(backend=backend, url=url, num_scenarios=2)
+    try:
+        check_env_specs(env)
+        assert env.n_slots >= 75  # the day's peak fits
+    finally:
+        env.close()
+
+
+def _rollout(env, steps=60, seed=5):
+    env.set_seed(seed)
+    torch.manual_seed(0)
+    return env.rollout(steps, break_when_any_done=False)
+
+
+def test_same_seed_gives_bit_identical_rollouts_inproc_and_spawn():
+    inproc, spawn = make_env(num_scenarios=2), make_env(backend="spawn", num_scenarios=2)
+    try:
+        a, b = _rollout(inproc), _rollout(spawn)
+        assert (a == b).all()
+        c = _rollout(inproc, seed=6)
+        assert not torch.equal(a["scenario"], c["scenario"])  # another seed draws other scenarios
+    finally:
+        inproc.close()
+        spawn.close()
+
+
+def test_a_slot_never_carries_two_aircraft_and_padding_is_zero():
+    env = make_env(num_scenarios=2, sim_options={"max_steps": 400})
+    td = _rollout(env, steps=200)
+    mask, flight = td[A, "mask"], td[A, "flight"]
+    nxt = td["next", A]
+    done = nxt["done"].squeeze(-1)
+    assert mask.any() and done.any()
+    stays = mask & ~done
+    assert torch.equal(nxt["flight"][stays], flight[stays])  # same aircraft next step
+    assert (nxt["flight"][mask & done] == -1).all()  # a leaver's slot is empty next step
+    assert (nxt["reward"].squeeze(-1)[~mask] == 0).all() and not done[~mask].any()
+    for t in range(td.shape[1]):
+        for b in range(2):
+            seated = flight[b, t][mask[b, t]]
+            assert len(seated.unique()) == len(seated)
+    empty = ~mask
+    for key in ("local", "neighbours", "grids"):
+        assert (td[A, key][empty] == 0).all()
+    assert (mask == (flight >= 0)).all()
+    env.close()
+
+
+def _fly_until_error(env, steps=200):
+    td = env.reset()
+    for _ in range(steps):
+        td = env.rand_step(td)["next"]
+
+
+def test_too_few_slots_is_a_clear_error():
+    # the morning fills 5 slots within a few steps: an error, never a dropped aircraft
+    with pytest.raises(SlotsExhaustedError, match="needs .* aircraft slots but has 5"):
+        _fly_until_error(make_env(slots=5))
+    env = make_env(backend="spawn", slots=5)
+    try:
+        with pytest.raises(RemoteError, match="SlotsExhaustedError.*slots"):
+            _fly_until_error(env)
+    finally:
+        env.close()
+
+
+def test_partial_reset_restarts_only_the_chosen_scenario():
+    env = make_env(num_scenarios=2)
+    td = env.reset()
+    for _ in range(120):  # into the busy part of the day
+        td = env.rand_step(td)["next"]
+    before = td.clone()
+    after = env.reset(td.set("_reset", torch.tensor([[True], [False]])))
+    assert after["time_s"][0] < before["time_s"][0] - 3600  # back to the start of a day
+    assert after["scenario"][0] != before["scenario"][0]  # the next scenario of the split
+    assert not after["done"].any() and not after[A, "done"][0].any()
+    # scenario 1 goes on where it was: same clock, same aircraft in the same slots
+    nxt = env.rand_step(after)["next"]
+    assert nxt["time_s"][1] == before["time_s"][1] + 240.0
+    kept = before[A, "mask"][1] & nxt[A, "mask"][1]
+    assert kept.sum() > 10 and torch.equal(nxt[A, "flight"][1][kept], before[A, "flight"][1][kept])
+    env.close()
+
+
+def test_horizon_cap_truncates_and_auto_reset_starts_a_new_day():
+    env = make_env(sim_options={"max_steps": 3})
+    td = env.reset()
+    for _ in range(3):
+        out, td = env.step_and_maybe_reset(td.update(env.full_action_spec.rand()))
+    assert out["next", "truncated"].all() and out["next", "done"].all() and not out["next", "terminated"].any()
+    seated = out[A, "mask"]
+    assert out["next", A, "done"].squeeze(-1)[seated].all()  # every aircraft's episode ends there
+    assert not out["next", A, "terminated"].squeeze(-1)[seated].all()
+    assert not td["done"].any()  # auto-reset
+    env.close()
+
+
+def test_lookahead_is_observed_when_asked():
+    env = make_env(lookahead=True)
+    check_env_specs(env)
+    td = env.reset()
+    for _ in range(100):
+        td = env.rand_step(td)["next"]
+    value, mask = td[A, "lookahead"][0], td[A, "mask"][0]
+    keep = value[mask][:, 1]
+    # with everyone keeping speed the global reward is the same whichever agent asks
+    assert torch.allclose(keep, keep[0].expand_as(keep))
+    assert (value[~mask] == 0).all()
+    env.close()
+
+
+def test_torchrl_transforms():
+    env = TransformedEnv(
+        make_env(),
+        RewardSum(in_keys=[(A, "reward")], out_keys=[(A, "episode_reward")], reset_keys=["_reset"]),
+    )
+    env.append_transform(ObservationNorm(in_keys=[(A, "local")], loc=0.0, scale=1.0))
+    check_env_specs(env)
+    td = env.rollout(30, break_when_any_done=False)
+    # RewardSum adds up per slot until the scenario resets (a reused slot sums both aircraft)
+    total = td["next", A, "reward"].sum(1)
+    assert total.abs().sum() > 0
+    assert torch.allclose(td["next", A, "episode_reward"][:, -1], total, rtol=1e-5, atol=1e-2)
+    vn = TransformedEnv(make_env(), VecNormV2(in_keys=[(A, "local")]))
+    check_env_specs(vn)
+    env.close()
+    vn.close()
+
+
+def test_serial_and_parallel_env_with_spawned_servers():
+    serial = SerialEnv(2, spawn_env)
+    check_env_specs(serial)
+    serial.close()
+    parallel = ParallelEnv(2, spawn_env)
+    try:
+        check_env_specs(parallel)
+        td = parallel.rollout(10, break_when_any_done=False)
+        assert td.shape == (2, 1, 10)
+    finally:
+        parallel.close()
+
+
+def test_collectors():
+    collector = Collector(spawn_env, policy=None, frames_per_batch=20, total_frames=40)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and batches[0]["next", A, "reward"].shape[-2:] == (batches[0].get((A, "mask")).shape[-1], 1)
+    multi = MultiSyncCollector([spawn_env, spawn_env], policy=None, frames_per_batch=20, total_frames=40)
+    batches = list(multi)
+    multi.shutdown()
+    assert len(batches) == 2 and batches[0][A, "mask"].any()
+
+
+def test_a_dead_server_fails_fast():
+    env = make_env(backend="spawn", timeout_s=2.0)
+    td = env.reset()
+    env._session.process.kill()
+    start = time.monotonic()
+    with pytest.raises(ServerUnavailable, match="exited with code"):
+        env.rand_step(td)
+    assert time.monotonic() - start < 10
+    env.close()
