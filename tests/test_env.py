@@ -1,5 +1,6 @@
 """ATCEnv: specs on every backend, reproducibility, the slot layout, resets, TorchRL tooling."""
 
+import pickle
 import subprocess
 import sys
 import time
@@ -182,6 +183,13 @@ def test_serial_and_parallel_env_with_spawned_servers():
         assert td.shape == (2, 1, 10)
     finally:
         parallel.close()
+
+
+def test_an_env_is_never_pickled():
+    env = make_env()
+    with pytest.raises(TypeError, match="never pickled"):
+        pickle.dumps(env)
+    env.close()
 
 
 def test_collectors():

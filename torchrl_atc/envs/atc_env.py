@@ -254,6 +254,12 @@ class ATCEnv(EnvBase):
         zeros = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)
         return TensorDict({GROUP: {"done": zeros, "terminated": zeros.clone()}}, batch_size=(b,))
 
+    def __reduce__(self):
+        raise TypeError(
+            "an ATCEnv holds a live simulator session and is never pickled; give worker "
+            "processes a function that creates one, e.g. functools.partial(ATCEnv, 'elsa', backend='spawn')"
+        )
+
     def _close_session(self) -> None:
         session, self._session = getattr(self, "_session", None), None
         if session is not None and hasattr(session, "close"):
