@@ -42,6 +42,7 @@ class SimClient:
     def __init__(self, url: str, *, timeout_s: float = 60.0, process: subprocess.Popen | None = None,
                  connect_timeout_s: float | None = None):
         self.url, self.process = url, process
+        self._private_dir: Path | None = None  # the directory spawn() made for the socket, removed on close
         self.timings = {"requests": 0, "encode_s": 0.0, "socket_s": 0.0, "decode_s": 0.0, "server_s": 0.0}
         # no automatic resend: a slow STEP must not be applied twice
         self._sock = pynng.Req0(resend_time=-1, recv_max_size=2 * P.MAX_FRAME_BYTES)
@@ -131,19 +132,24 @@ class SimClient:
                 self.process.kill()
                 self.process.wait()
         self._sock.close()
-        path = ipc_path(self.url)
-        if self.process is not None and path is not None:
-            shutil.rmtree(Path(path).parent, ignore_errors=True)
+        if self._private_dir is not None:
+            shutil.rmtree(self._private_dir, ignore_errors=True)
 
 
 def spawn(url: str | None = None, *, timeout_s: float = 60.0, startup_timeout_s: float = 120.0) -> SimClient:
     """Start a server as a child process (dies with this process) and connect to it."""
+    private = url is None
     url = listen_url(url)
     cmd = [sys.executable, "-m", "torchrl_atc", "sim", "serve", "--listen", url, "--parent-pid", str(os.getpid())]
     process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
     try:
-        return SimClient(url, timeout_s=timeout_s, process=process, connect_timeout_s=startup_timeout_s)
+        client = SimClient(url, timeout_s=timeout_s, process=process, connect_timeout_s=startup_timeout_s)
     except ServerUnavailable as exc:
         process.kill()
         process.wait()
+        if private:
+            shutil.rmtree(Path(ipc_path(url)).parent, ignore_errors=True)
         raise ServerUnavailable(f"the spawned simulator server did not start: {exc}") from None
+    if private:  # only a directory we made ourselves is ours to remove
+        client._private_dir = Path(ipc_path(url)).parent
+    return client

@@ -130,7 +130,7 @@ def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYT
         raise ProtocolError("frame truncated inside its meta")
     try:
         meta = json.loads(bytes(buf[pos : pos + meta_len]).decode()) if meta_len else {}
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (ValueError, RecursionError) as exc:  # bad UTF-8 or JSON, or past Python's int-digit / nesting limits
         raise ProtocolError(f"meta is not UTF-8 JSON: {exc}") from None
     if not isinstance(meta, dict):
         raise ProtocolError("meta must be a JSON object")
@@ -158,13 +158,22 @@ def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYT
         nbytes = count * dtype.itemsize
         if nbytes > len(buf) - pos:
             raise ProtocolError(f"array {name!r} of shape {shape} runs past the end of the frame")
-        arrays[name] = np.frombuffer(buf, dtype=dtype, count=count, offset=pos).reshape(shape)
+        try:
+            arrays[name] = np.frombuffer(buf, dtype=dtype, count=count, offset=pos).reshape(shape)
+        except ValueError:  # no elements, but a dimension numpy cannot hold (e.g. (0, 2**63))
+            raise ProtocolError(f"array {name!r} has an impossible shape {shape}") from None
         pos += nbytes
     if pos != len(buf):
         raise ProtocolError(f"{len(buf) - pos} stray bytes after the last array")
     return Message(kind, meta, arrays)
 
 
+MAX_ERROR_CHARS = 10_000
+
+
 def error(message: str) -> bytes:
-    """An ERROR frame carrying ``message``."""
+    """An ERROR frame carrying ``message``, cut to :data:`MAX_ERROR_CHARS` characters (a message
+    that quotes a peer's input must not make the frame exceed the meta limit)."""
+    if len(message) > MAX_ERROR_CHARS:
+        message = message[:MAX_ERROR_CHARS] + f"... ({len(message) - MAX_ERROR_CHARS} more characters)"
     return encode(Message(ERROR, {"message": message}))

@@ -103,7 +103,7 @@ def serve(url: str, *, parent_pid: int | None = None, max_frame_bytes: int = P.M
                 if parent_pid is not None and os.getppid() != parent_pid:
                     break
                 try:
-                    frame = sock.recv()
+                    frame = sock.recv_msg().bytes  # not recv(): pynng 0.9's recv() fails on an empty message
                 except pynng.Timeout:
                     continue
                 reply, shutdown = handle(service, frame, max_frame_bytes)
