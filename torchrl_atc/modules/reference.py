@@ -1,0 +1,47 @@
+"""The paper's two simplest benchmarks as TensorDictModules over ``ATCEnv``'s keys.
+
+- :class:`ScheduledBaseline`: every aircraft keeps its scheduled speed ("keep" every step).
+- :class:`LocalSearch`: each airborne aircraft takes the action with the highest global
+  reward of the next step, assuming every other aircraft keeps its speed. It reads the
+  simulator's vectorised look-ahead, ``("aircraft", "lookahead")``, which ``ATCEnv`` observes
+  when created with ``lookahead=True`` (so it works over the NNG bridge like everything else).
+
+Both write ``("aircraft", "action")`` for every slot (KEEP in empty ones, which the simulator
+ignores) and work for any batch shape.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+KEEP = 1
+MASK = ("aircraft", "mask")
+ACTION = ("aircraft", "action")
+LOOKAHEAD = ("aircraft", "lookahead")
+
+
+class ScheduledBaseline(TensorDictModuleBase):
+    """Keep the scheduled speed: the paper's baseline."""
+
+    in_keys = [MASK]
+    out_keys = [ACTION]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get(MASK)
+        return tensordict.set(ACTION, torch.full_like(mask, KEEP, dtype=torch.int64))
+
+
+class LocalSearch(TensorDictModuleBase):
+    """Myopic best improvement: argmax over the next step's global reward of each action."""
+
+    in_keys = [LOOKAHEAD, MASK]
+    out_keys = [ACTION]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        value, mask = tensordict.get(LOOKAHEAD), tensordict.get(MASK)
+        # keep the speed unless another action is strictly better (ties resolve to "keep")
+        best_value, best = value.max(dim=-1)
+        best = torch.where(value[..., KEEP] >= best_value, torch.full_like(best, KEEP), best)
+        return tensordict.set(ACTION, torch.where(mask, best, torch.full_like(best, KEEP)))
