@@ -143,12 +143,13 @@ def test_local_search_beats_the_baseline_and_kbsf_beats_random(validation_env):
     random = _per_aircraft(env, RandomPolicy(env.full_action_spec))
 
     collector = Collector(partial(ATCEnv, "elsa", split="train", num_scenarios=8, backend="inproc"),
-                          policy=None, frames_per_batch=8 * 60, total_frames=8 * 240)
+                          policy=None, frames_per_batch=8 * 60, total_frames=8 * 420)
     samples = Transitions.cat([Transitions.from_batch(b) for b in collector])
     collector.shutdown()
-    assert len(samples) > 20_000
-    model = KBSFModel(samples, n_states=150, seed=0)
-    kbsf = max(_per_aircraft(env, model.fit(width=w).policy) for w in (1.0, 3.0))
-    # margins far beyond the scenario-to-scenario noise of these fixed, seeded days
-    assert local > baseline + 0.03 * abs(baseline)
-    assert kbsf > random + 0.05 * abs(random)
+    assert len(samples) > 80_000
+    model = KBSFModel(samples, n_states=300, seed=0)
+    kbsf = max(_per_aircraft(env, model.fit(width=w).policy) for w in (3.0, 10.0))
+    # measured: baseline -673, local search -600, random -710 (another seed: -696), KBSF -600;
+    # the margins are several times the spread between random seeds
+    assert local > baseline + 0.05 * abs(baseline)
+    assert kbsf > random + 0.08 * abs(random)
