@@ -37,6 +37,14 @@ def register(groups) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_env)
 
+    p = cmds.add_parser("kbsf", help="KBSF fit time and memory (k-means, kernels, policy iteration) after sampling")
+    add_source(p, default="elsa")
+    p.add_argument("--samples", type=int, default=600_000)
+    p.add_argument("--states", type=int, default=1000)
+    p.add_argument("--width", type=float, default=3.0, help="kernel width (standardised units)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_kbsf)
+
 
 def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int):
     rollout(sim, shifts)  # warm-up: first-touch allocations, lazy imports
@@ -129,4 +137,32 @@ def _env(args) -> int:
     figures["steps"] = steps
     figures["ratio"] = figures["nng_steps_per_s"] / figures["inproc_steps_per_s"]
     emit(figures, args.json)
+    return 0
+
+
+def _kbsf(args) -> int:
+    import resource
+    from functools import partial
+
+    from torchrl_atc.envs import ATCEnv
+    from torchrl_atc.objectives.kbsf import KBSFModel, collect_random_transitions
+
+    start = time.perf_counter()
+    make_env = partial(ATCEnv, args.source, split="train", num_scenarios=16, backend="inproc", data_dir=args.data_dir)
+    samples = collect_random_transitions(make_env, args.samples)
+    sample_s = time.perf_counter() - start
+    start = time.perf_counter()
+    fit = KBSFModel(samples, n_states=args.states).fit(args.width)
+    emit({
+        "samples": len(samples),
+        "states": args.states,
+        "width": args.width,
+        "sampling_seconds": sample_s,
+        "fit_seconds": time.perf_counter() - start,
+        "kmeans_seconds": fit.kmeans_seconds,
+        "kernel_seconds": fit.kernel_seconds,
+        "solve_seconds": fit.solve_seconds,
+        "policy_iterations": fit.iterations,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }, args.json)
     return 0

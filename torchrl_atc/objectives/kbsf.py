@@ -203,3 +203,28 @@ def width_grid(low: float = 1e-3, high: float = 1e3, per_decade: int = 1) -> np.
     """Log-spaced kernel widths from ``low`` to ``high`` (the paper's 0.001 … 1000)."""
     n = int(round(np.log10(high / low) * per_decade)) + 1
     return np.logspace(np.log10(low), np.log10(high), n)
+
+
+def collect_random_transitions(make_env, n: int, seed: int = 0, frames_per_batch: int = 960,
+                               progress: bool = False) -> Transitions:
+    """``n`` per-aircraft transitions of the random policy, through a TorchRL ``Collector``
+    over environments made by ``make_env``: whole batches are collected until there are
+    enough, then ``n`` of them are drawn uniformly (seeded), so no part of the day is
+    favoured by where collection stopped."""
+    from torchrl.collectors import Collector
+    from tqdm import tqdm
+
+    collector = Collector(make_env, policy=None, frames_per_batch=frames_per_batch, total_frames=-1)
+    parts, total = [], 0
+    with tqdm(total=n, desc="random-policy transitions", disable=not progress, unit="tr") as bar:
+        for batch in collector:
+            part = Transitions.from_batch(batch)
+            parts.append(part)
+            total += len(part)
+            bar.update(len(part))
+            if total >= n:
+                break
+    collector.shutdown()
+    samples = Transitions.cat(parts)
+    keep = torch.randperm(len(samples), generator=torch.Generator().manual_seed(seed))[:n].sort().values
+    return Transitions(*(getattr(samples, f)[keep] for f in Transitions.__dataclass_fields__))
