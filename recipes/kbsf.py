@@ -106,7 +106,8 @@ def main(argv=None) -> dict:
         logger.log_scalar("validation_reward_per_aircraft", reward, step=i)
         logger.log_scalar("width", width, step=i)
         tqdm.write(f"width {width:g}: {reward:.1f} per aircraft")
-        if reward >= max(g["validation_reward_per_aircraft"] for g in grid):
+        if reward > max((g["validation_reward_per_aircraft"] for g in grid[:-1]), default=-float("inf")):
+            # a tie keeps the narrower kernel (the more local policy)
             best, best_policy = grid[-1], fit.policy
 
     # 4. save the best policy and every candidate's score

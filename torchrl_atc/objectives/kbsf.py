@@ -10,8 +10,8 @@ standardised states, scikit-learn), for each action a with its n_a samples:
 A transition whose aircraft left (terminal) leads nowhere: its row of D^a is zero, so its
 value is its reward. Neither n×m matrix is ever built: both products are summed over chunks
 of samples, with the normalisation of K^a over all samples done by a streaming log-sum-exp
-first pass. Nothing is truncated: the result is the dense one to float32 rounding of the
-products (``tests/test_kbsf.py`` checks it). Truncating the kernels to each sample's
+first pass. The result is the dense one to float32 rounding of the products (only weights
+under e^-35 of their row are dropped; ``tests/test_kbsf.py`` checks it). Truncating the kernels to each sample's
 nearest representative states was tried and dropped: on the reference day it was slower
 than the chunked BLAS products at m = 300 and lost most of the kernel mass at the widths
 the grid search picks.
@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from sklearn.cluster import MiniBatchKMeans
 from tensordict import TensorDictBase
 
@@ -31,6 +32,7 @@ from torchrl_atc.modules.kbsf import KBSFPolicy, kbsf_features
 
 A = "aircraft"
 N_ACTIONS = 3
+_LOG_CUT = -35.0
 
 
 @dataclass
@@ -92,16 +94,13 @@ def kernel_mdp(
     """P^a = K^a D^a [A, m, m] and r^a = K^a r [A, m] of the KBSF MDP (standardised
     states; kernel widths τ for K, τ̄ for D).
 
-    Exact: each chunk of c samples adds its [m, c] @ [c, m] product, O(m² n) in all. The
-    kernels are computed in float64 (logits, log-sum-exp) and multiplied in float32, twice
-    BLAS's float64 speed; chunks are summed in float64, so P keeps a relative accuracy of
-    about 1e-6 (``tests/test_kbsf.py`` checks it against the dense float64 products).
+    Each chunk of c samples adds its [m, c] @ [c, m] product, O(m² n) in all. The kernels
+    are computed in float64 (logits, log-sum-exp) and multiplied in float32, twice BLAS's
+    float64 speed; chunks are summed in float64. Weights under e^-35 of their row's total
+    are dropped (see below). P keeps a relative accuracy of about 1e-6
+    (``tests/test_kbsf.py`` checks it against the dense float64 products).
     """
-    torch.set_flush_denormal(True)  # exp() of far states underflows: keep denormals out
-    try:
-        return _kernel_mdp(z, action, reward, z_next, terminal, centres, width, next_width, chunk)
-    finally:
-        torch.set_flush_denormal(False)
+    return _kernel_mdp(z, action, reward, z_next, terminal, centres, width, next_width, chunk)
 
 
 def _sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -128,9 +127,13 @@ def _kernel_mdp(z, action, reward, z_next, terminal, centres, width, next_width,
             lse = torch.logaddexp(lse, torch.logsumexp(_sq_dist(centres, z[c]).mul_(-inv_w), dim=1))
         # pass 2: accumulate K^a D^a and K^a r chunk by chunk
         for c in chunks:
-            k = _sq_dist(centres, z[c]).mul_(-inv_w).sub_(lse[:, None]).exp_()  # [m, c], rows sum to 1 over all chunks
+            # [m, c], rows sum to 1 over all chunks. Weights below e^-35 of a row's total are
+            # set to 0 (at most 1e-10 of a row's mass for 10^5 samples, far below float32
+            # rounding): every product in the float32 matmul then stays a normal number;
+            # denormals would slow BLAS tenfold (its threads do not flush them to zero).
+            k = F.threshold_(_sq_dist(centres, z[c]).mul_(-inv_w).sub_(lse[:, None]), _LOG_CUT, -torch.inf).exp_()
             d = _sq_dist(z_next[c], centres).mul_(-inv_nw)  # [c, m] logits of D, normalised per row
-            d = d.sub_(d.max(dim=1, keepdim=True).values).exp_()
+            d = F.threshold_(d.sub_(d.max(dim=1, keepdim=True).values), _LOG_CUT, -torch.inf).exp_()
             d = d.div_(d.sum(dim=1, keepdim=True))
             d[terminal[c]] = 0.0
             P[a] += (k.float() @ d.float()).double()
