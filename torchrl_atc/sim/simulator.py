@@ -143,7 +143,7 @@ class Simulator:
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply one action per current agent (aligned with the last observation's ids)
         and advance every scenario by one decision step."""
-        done, truncated = self._ended()
+        done, truncated = self._ended  # as of the last result
         if truncated.any():
             raise RuntimeError(f"scenarios {np.flatnonzero(truncated).tolist()} reached the horizon cap; reset them")
         if done.all():
@@ -395,15 +395,11 @@ class Simulator:
         within = np.bincount(i, minlength=len(ids)) + np.bincount(j, minlength=len(ids))
         return obs, within
 
-    def _ended(self) -> tuple[np.ndarray, np.ndarray]:
-        """[B] done (every flight has left) and truncated (horizon cap reached first)."""
-        left = np.bincount(self.scenario_of[self.status == LEFT], minlength=self.n_scenarios)
-        done = left == self.n_flights
-        return done, ~done & (self._steps >= self.config.max_steps)
-
     def _result(self, obs: Observation, transition: Transition | None, pairs: np.ndarray) -> StepResult:
         counts = np.bincount(self.scenario_of * 3 + self.status, minlength=3 * self.n_scenarios).reshape(-1, 3)
         done = counts[:, LEFT] == self.n_flights
+        truncated = ~done & (self._steps >= self.config.max_steps)
+        self._ended = (done, truncated)
         return StepResult(
             steps=self._steps.copy(),
             time_s=self.time_s,
@@ -414,7 +410,7 @@ class Simulator:
             left=counts[:, LEFT],
             conflict_pairs=pairs,
             done=done,
-            truncated=~done & (self._steps >= self.config.max_steps),
+            truncated=truncated,
         )
 
 
