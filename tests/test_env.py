@@ -212,3 +212,16 @@ def test_a_dead_server_fails_fast():
         env.rand_step(td)
     assert time.monotonic() - start < 10
     env.close()
+
+
+def test_local_search_over_nng_flies_exactly_as_in_process():
+    from torchrl_atc.evaluation import fly_days
+    from torchrl_atc.modules.reference import LocalSearch
+
+    scores = []
+    for backend in ("inproc", "spawn"):
+        env = make_env(backend=backend, split="validation", scenarios=[3], lookahead=True)
+        scores.append(fly_days(env, LocalSearch(), seed=0))
+        env.close()
+    assert torch.equal(scores[0].reward, scores[1].reward) and torch.equal(scores[0].actions, scores[1].actions)
+    assert scores[0].actions[0, 0] + scores[0].actions[0, 2] > 0  # it does deviate from the schedule

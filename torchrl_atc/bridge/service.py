@@ -13,7 +13,8 @@ Array names and shapes (B scenarios, S slots, float32 unless said):
                  waiting/active/left [B] int64
     step only:   reward [B,S], reward_terms [B,S,4], conflict [B,S] bool,
                  agent_done [B,S] bool, agent_terminated [B,S] bool, conflict_pairs [B] int64
-    lookahead:   value [B,S,3] float64
+    lookahead:   value [B,S,3] float64 (also as "lookahead" in every reset/step reply
+                 when the session is configured with lookahead=True: one round trip less)
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ class SessionConfig:
     seed: int = 0  # order in which scenarios are drawn
     slots: int | None = None  # default: enough for every scenario of the pool
     options: dict = field(default_factory=dict)  # SimConfig fields to override
+    lookahead: bool = False  # every reset/step reply also carries the look-ahead
 
     @classmethod
     def from_dict(cls, values: dict) -> "SessionConfig":
@@ -191,7 +193,11 @@ class SimService:
         local[where], neighbours[where], grids[where] = obs.local, obs.neighbours, obs.grids
         mask[where] = True
         flight[where] = obs.flight
-        return {
+        extra = {}
+        if self.config.lookahead:
+            extra["lookahead"] = np.zeros((*shape, 3))
+            extra["lookahead"][where] = self.sim.lookahead()
+        return extra | {
             "local": local, "neighbours": neighbours, "grids": grids, "mask": mask, "flight": flight,
             "scenario": self.scenario_index.copy(), "time_s": result.time_s,
             "done": result.done | result.truncated, "terminated": result.done, "truncated": result.truncated,

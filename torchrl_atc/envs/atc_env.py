@@ -75,7 +75,7 @@ class ATCEnv(EnvBase):
         sim_options: :class:`~torchrl_atc.sim.SimConfig` fields to override.
         lookahead: also observe ("aircraft", "lookahead") [B, S, 3], each slot's global
             next-step reward for its three actions with the others keeping their speed
-            (what local search needs; one more request per step).
+            (what local search needs; the simulator sends it with every observation).
         timeout_s: the longest one request to the simulator may take.
         data_dir: the data directory (default ``$TORCHRL_ATC_DATA`` or the user cache).
     """
@@ -113,6 +113,7 @@ class ATCEnv(EnvBase):
             "seed": int(seed),
             "slots": slots,
             "options": dict(sim_options or {}),
+            "lookahead": bool(lookahead),
         }
         self.backend = backend
         self.with_lookahead = lookahead
@@ -235,7 +236,7 @@ class ATCEnv(EnvBase):
                 terminated=no_done.clone(),
             )
         if self.with_lookahead:
-            group["lookahead"] = self.lookahead()
+            group["lookahead"] = t("lookahead")
         return TensorDict(
             {
                 GROUP: TensorDict(group, batch_size=(b, s), device=self.device),
