@@ -1,0 +1,39 @@
+"""TorchRL transforms that shape ``ATCEnv``'s observations for learned policies.
+
+:func:`deep_observation` appends one flat vector per aircraft, ``("aircraft", "observation")``
+= local (7) + nearest neighbours (N×3) + the two 3×3 geohash grids (18), built from TorchRL's
+own ``FlattenObservation`` and ``CatTensors`` (the original keys stay, for KBSF and logs).
+:func:`masked_observation_norm` is TorchRL's ``ObservationNorm`` with its statistics taken
+over real aircraft only: padded slots hold zeros and would drag a plain running mean/std
+towards them.
+"""
+
+from __future__ import annotations
+
+import torch
+from torchrl.envs import CatTensors, Compose, EnvBase, FlattenObservation, ObservationNorm
+
+A = "aircraft"
+OBSERVATION = (A, "observation")
+
+
+def deep_observation(with_grids: bool = True) -> Compose:
+    """Transforms writing ``("aircraft", "observation")``: local + neighbours (+ grids)."""
+    parts = [FlattenObservation(-2, -1, in_keys=[(A, "neighbours")], out_keys=[(A, "neighbours_flat")])]
+    keys = [(A, "local"), (A, "neighbours_flat")]
+    if with_grids:
+        parts.append(FlattenObservation(-3, -1, in_keys=[(A, "grids")], out_keys=[(A, "grids_flat")]))
+        keys.append((A, "grids_flat"))
+    parts.append(CatTensors(in_keys=keys, out_key=OBSERVATION, del_keys=True, sort=False))
+    return Compose(*parts)
+
+
+def masked_observation_norm(env: EnvBase, steps: int = 200, key=OBSERVATION, seed: int = 0) -> ObservationNorm:
+    """An ``ObservationNorm`` on ``key`` whose mean/std come from a random-policy rollout of
+    ``env`` (``steps`` steps), counting only slots that hold an aircraft."""
+    torch.manual_seed(seed)
+    env.set_seed(seed)
+    data = env.rollout(steps, break_when_any_done=False)
+    x = data.get(key)[data.get((A, "mask"))]
+    loc, scale = x.mean(0), x.std(0).clamp_min(1e-6)
+    return ObservationNorm(loc=loc, scale=scale, in_keys=[key], standard_normal=True)
