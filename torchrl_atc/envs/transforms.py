@@ -11,20 +11,22 @@ towards them.
 from __future__ import annotations
 
 import torch
-from torchrl.envs import CatTensors, Compose, EnvBase, FlattenObservation, ObservationNorm
+from torchrl.envs import CatTensors, Compose, EnvBase, ExcludeTransform, FlattenObservation, ObservationNorm
 
 A = "aircraft"
 OBSERVATION = (A, "observation")
 
 
-def deep_observation(with_grids: bool = True) -> Compose:
-    """Transforms writing ``("aircraft", "observation")``: local + neighbours (+ grids)."""
+def deep_observation(with_grids: bool = True, out_key=OBSERVATION) -> Compose:
+    """Transforms writing ``out_key`` (default ``("aircraft", "observation")``): local +
+    neighbours (+ grids)."""
     parts = [FlattenObservation(-2, -1, in_keys=[(A, "neighbours")], out_keys=[(A, "neighbours_flat")])]
     keys = [(A, "local"), (A, "neighbours_flat")]
     if with_grids:
         parts.append(FlattenObservation(-3, -1, in_keys=[(A, "grids")], out_keys=[(A, "grids_flat")]))
         keys.append((A, "grids_flat"))
-    parts.append(CatTensors(in_keys=keys, out_key=OBSERVATION, del_keys=True, sort=False))
+    parts.append(CatTensors(in_keys=keys, out_key=out_key, del_keys=False, sort=False))
+    parts.append(ExcludeTransform(*keys[1:]))  # the flattened copies; the originals stay
     return Compose(*parts)
 
 

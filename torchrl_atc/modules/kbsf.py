@@ -45,13 +45,16 @@ class KBSFPolicy(TensorDictModuleBase):
         q: [m, 3] Q* of each representative state and action.
         width: τ̄, the kernel width in standardised units.
         mean, scale: [d] the standardisation of the features.
+        action_key: where the chosen action goes.
     """
 
     in_keys = [LOCAL, NEIGHBOURS, MASK]
     out_keys = [ACTION]
 
-    def __init__(self, states: torch.Tensor, q: torch.Tensor, width: float, mean: torch.Tensor, scale: torch.Tensor):
+    def __init__(self, states: torch.Tensor, q: torch.Tensor, width: float, mean: torch.Tensor, scale: torch.Tensor,
+                 action_key=ACTION):
         super().__init__()
+        self.out_keys = [action_key]  # e.g. ("aircraft", "kbsf_action") inside the ensemble
         self.register_buffer("states", torch.as_tensor(states, dtype=torch.float64))
         self.register_buffer("q", torch.as_tensor(q, dtype=torch.float64))
         self.register_buffer("width", torch.tensor(float(width), dtype=torch.float64))
@@ -71,7 +74,7 @@ class KBSFPolicy(TensorDictModuleBase):
         action = torch.full(mask.shape, KEEP, dtype=torch.int64, device=mask.device)
         if mask.any():  # only airborne aircraft: padded slots would cost kernel rows for nothing
             action[mask] = self.q_values(features[mask]).argmax(dim=-1)
-        return tensordict.set(ACTION, action)
+        return tensordict.set(self.out_keys[0], action)
 
     def save(self, path: str | Path) -> None:
         """Write the policy (tensors only) to ``path`` atomically."""
@@ -81,9 +84,9 @@ class KBSFPolicy(TensorDictModuleBase):
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path: str | Path) -> "KBSFPolicy":
+    def load(cls, path: str | Path, action_key=ACTION) -> "KBSFPolicy":
         """A policy from a file written by :meth:`save` (loaded with ``weights_only=True``)."""
         state = torch.load(path, weights_only=True)
-        policy = cls(state["states"], state["q"], float(state["width"]), state["mean"], state["scale"])
+        policy = cls(state["states"], state["q"], float(state["width"]), state["mean"], state["scale"], action_key)
         policy.load_state_dict(state)
         return policy

@@ -31,23 +31,34 @@ KEYS = dict(
 )
 
 
-def shared_actor(obs_dim: int, hidden: int = 256, n_actions: int = 3) -> ProbabilisticActor:
-    """Categorical policy over slow down / keep / speed up, the same for every aircraft."""
-    net = MLP(in_features=obs_dim, out_features=n_actions, num_cells=[hidden, hidden], activation_class=nn.Tanh)
+def mlp(in_features: int, out_features: int, hidden: int = 256) -> MLP:
+    """The paper's network: two hidden layers of ``hidden`` units, tanh."""
+    return MLP(in_features=in_features, out_features=out_features, num_cells=[hidden, hidden], activation_class=nn.Tanh)
+
+
+def categorical_actor(net: nn.Module, in_keys=(OBSERVATION,), action_key=KEYS["action"],
+                      log_prob_key=KEYS["sample_log_prob"]) -> ProbabilisticActor:
+    """A policy sampling from the categorical distribution whose logits ``net`` computes
+    from ``in_keys``, the same network for every aircraft."""
+    logits = (*action_key[:-1], f"{action_key[-1]}_logits")
     return ProbabilisticActor(
-        TensorDictModule(net, in_keys=[OBSERVATION], out_keys=[(A, "logits")]),
-        in_keys={"logits": (A, "logits")},
-        out_keys=[KEYS["action"]],
+        TensorDictModule(net, in_keys=list(in_keys), out_keys=[logits]),
+        in_keys={"logits": logits},
+        out_keys=[action_key],
         distribution_class=torch.distributions.Categorical,
         return_log_prob=True,
-        log_prob_key=KEYS["sample_log_prob"],
+        log_prob_key=log_prob_key,
     )
 
 
-def shared_critic(obs_dim: int, hidden: int = 256) -> ValueOperator:
+def shared_actor(obs_dim: int, hidden: int = 256, n_actions: int = 3) -> ProbabilisticActor:
+    """Categorical policy over slow down / keep / speed up from ("aircraft", "observation")."""
+    return categorical_actor(mlp(obs_dim, n_actions, hidden))
+
+
+def shared_critic(obs_dim: int, hidden: int = 256, in_key=OBSERVATION) -> ValueOperator:
     """State value of each aircraft from its own observation."""
-    net = MLP(in_features=obs_dim, out_features=1, num_cells=[hidden, hidden], activation_class=nn.Tanh)
-    return ValueOperator(net, in_keys=[OBSERVATION], out_keys=[KEYS["value"]])
+    return ValueOperator(mlp(obs_dim, 1, hidden), in_keys=[in_key], out_keys=[KEYS["value"]])
 
 
 def ppo_loss(actor, critic, clip_epsilon: float = 0.3, entropy_coeff: float = 0.01,

@@ -1,0 +1,44 @@
+"""The deep ensemble (the paper's Algorithm 2): an arbitrator picks, per aircraft and step,
+whether the KBSF policy or the deep MARL policy acts.
+
+Composed of TensorDictModules so it drops into any TorchRL loop::
+
+    TensorDictSequential(arbitrator, kbsf, deep, ChooseAction())
+
+The arbitrator samples ("aircraft", "arbiter_action") (0 = KBSF, 1 = deep MARL) with its log
+probability; the frozen sub-policies write ("aircraft", "kbsf_action") and
+("aircraft", "deep_action"); :class:`ChooseAction` writes the chosen one into
+("aircraft", "action"), which the simulator executes. Only the arbitrator's choice enters
+the PPO ratio, and the choices stay in the data, so evaluation can show how often each
+sub-policy is used.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+A = "aircraft"
+ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION = (A, "arbiter_action"), (A, "kbsf_action"), (A, "deep_action")
+ACTION, MASK = (A, "action"), (A, "mask")
+KEEP = 1
+
+
+class ChooseAction(TensorDictModuleBase):
+    """("aircraft", "action") = the KBSF action where the arbitrator chose 0, else the deep
+    policy's; "keep" in empty slots."""
+
+    in_keys = [ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION, MASK]
+    out_keys = [ACTION]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        chosen = torch.where(tensordict.get(ARBITER_ACTION) == 0, tensordict.get(KBSF_ACTION), tensordict.get(DEEP_ACTION))
+        return tensordict.set(ACTION, torch.where(tensordict.get(MASK), chosen, torch.full_like(chosen, KEEP)))
+
+
+def frozen(module: torch.nn.Module) -> torch.nn.Module:
+    """``module`` with gradients off (a pre-trained sub-policy)."""
+    for p in module.parameters():
+        p.requires_grad_(False)
+    return module.eval()

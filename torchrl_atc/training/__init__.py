@@ -1,0 +1,1 @@
+"""Training loops over ``ATCEnv`` (PPO for the learned methods)."""
