@@ -45,6 +45,12 @@ def register(groups) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_kbsf)
 
+    p = cmds.add_parser("train", help="agent-steps per second of PPO collection and updates, 1 and 2 workers")
+    add_source(p, default="elsa")
+    p.add_argument("--frames", type=int, default=1_920, help="environment steps per measurement")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_train)
+
 
 def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int):
     rollout(sim, shifts)  # warm-up: first-touch allocations, lazy imports
@@ -165,4 +171,24 @@ def _kbsf(args) -> int:
         "policy_iterations": fit.iterations,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }, args.json)
+    return 0
+
+
+def _train(args) -> int:
+    import tempfile
+
+    from torchrl_atc.training.methods import deep_marl
+    from torchrl_atc.training.ppo import PPOConfig, train
+
+    figures = {"source": args.source, "frames": args.frames}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as out:
+            cfg = PPOConfig(source=args.source, workers=workers, frames=args.frames, steps_per_batch=40,
+                            scenarios_per_env=4, epochs=4, validation_scenarios=1, out=out)
+            s = train(cfg, deep_marl())
+        figures[f"workers{workers}_collect_aircraft_steps_per_s"] = s["aircraft_steps"] / s["collect_seconds"]
+        figures[f"workers{workers}_update_aircraft_steps_per_s"] = s["aircraft_steps"] * cfg.epochs / s["update_seconds"]
+        figures[f"workers{workers}_collect_seconds"] = s["collect_seconds"]
+        figures[f"workers{workers}_update_seconds"] = s["update_seconds"]
+    emit(figures, args.json)
     return 0

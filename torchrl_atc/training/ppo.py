@@ -60,7 +60,7 @@ class PPOConfig:
     out: str = "logs/ppo"
 
 
-QUICK = dict(frames=2_400, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
+QUICK = dict(frames=4_800, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
 
 
 @dataclass
@@ -162,9 +162,12 @@ def train(cfg: PPOConfig, method: Method, resume: bool = False) -> dict:
     logger = _logger(cfg, method, out)
 
     iteration = start_iter
+    timing = {"collect_seconds": 0.0, "update_seconds": 0.0, "aircraft_steps": 0}
     bar = tqdm(total=cfg.frames, initial=frames_done, desc=f"{method.name} frames")
+    waited = time.perf_counter()
     for batch in collector:
         t0 = time.perf_counter()
+        timing["collect_seconds"] += t0 - waited
         batch = batch.reshape(-1, batch.shape[-1]) if batch.ndim > 2 else batch  # [envs, T]
         with torch.no_grad():
             gae(batch)
@@ -187,6 +190,8 @@ def train(cfg: PPOConfig, method: Method, resume: bool = False) -> dict:
         bar.update(batch.numel())
         metrics = _metrics(batch, models, cfg) | {k: sum(d[k] for d in losses) / len(losses) for k in losses[0]}
         metrics["update_seconds"] = time.perf_counter() - t0
+        timing["update_seconds"] += metrics["update_seconds"]
+        timing["aircraft_steps"] += int(batch.get((A, "mask")).sum())
         for name, value in metrics.items():
             logger.log_scalar(name, value, step=frames_done)
         save_checkpoint(ckpt_path, {
@@ -194,11 +199,12 @@ def train(cfg: PPOConfig, method: Method, resume: bool = False) -> dict:
             "norms": [(n.loc.clone(), n.scale.clone()) for n in norms], "rng": torch.get_rng_state(),
             "iteration": iteration, "frames": frames_done, "config": asdict(cfg), "method": method.name,
         })
+        waited = time.perf_counter()
     bar.close()
     collector.shutdown()
 
     summary = {"method": method.name, "config": asdict(cfg), "iterations": iteration, "frames": frames_done,
-               "checkpoint": str(ckpt_path)} | validate(cfg, method, models, norms)
+               "checkpoint": str(ckpt_path)} | timing | validate(cfg, method, models, norms)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary["validation_reward_per_aircraft"], indent=2))
     print(f"checkpoint, logs and summary in {out}/")
