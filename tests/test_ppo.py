@@ -58,22 +58,77 @@ def test_padded_slots_change_no_gradient():
 
 
 @pytest.fixture(scope="module")
+def random_reward():
+    """Reward per aircraft of the random policy on the quick runs' validation scenarios."""
+    env = ATCEnv("elsa", split="validation", scenarios=[0, 1], num_scenarios=2, backend="inproc")
+    value = fly_days(env, RandomPolicy(env.full_action_spec), seed=0).per_aircraft(1668).mean().item()
+    env.close()
+    return value  # measured: -710 (baseline -673)
+
+
+@pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ppo")
     ppo = load_recipe("ppo")
     return ppo, out, ppo.main(["--quick", "--out", str(out)])
 
 
-def test_quick_ppo_beats_random_on_validation(quick_run):
+def test_quick_ppo_beats_random_on_validation(quick_run, random_reward):
     ppo, out, summary = quick_run
-    env = TransformedEnv(ATCEnv("elsa", split="validation", scenarios=[0, 1], num_scenarios=2, backend="inproc"),
-                         deep_observation())
-    random = fly_days(env, RandomPolicy(env.full_action_spec), seed=0).per_aircraft(1668).mean().item()
-    env.close()
     learned = summary["validation_reward_per_aircraft"]["ppo"]
-    # measured: random -710, baseline -673, quick PPO about -640
-    assert learned > random + 0.04 * abs(random)
+    assert learned > random_reward + 0.04 * abs(random_reward)  # measured: about -640
     assert json.loads((out / "medium" / "summary.json").read_text())["frames"] >= ppo.QUICK["frames"]
+
+
+def test_quick_ddmarl_beats_random_on_validation(tmp_path, random_reward):
+    summary = load_recipe("ddmarl").main(["--quick", "--out", str(tmp_path)])
+    assert summary["method"] == "ddmarl"
+    learned = summary["validation_reward_per_aircraft"]["ddmarl"]
+    assert learned > random_reward + 0.04 * abs(random_reward)  # measured: about -656
+
+
+@pytest.fixture(scope="module")
+def quick_ensemble(quick_run, tmp_path_factory):
+    _, ppo_out, _ = quick_run
+    out = tmp_path_factory.mktemp("ensemble")
+    load_recipe("kbsf").main(["--quick", "--out", str(out / "kbsf")])
+    kbsf, deep = out / "kbsf" / "medium" / "kbsf.pt", ppo_out / "medium" / "checkpoint.pt"
+    summary = load_recipe("ensemble").main(["--quick", "--kbsf", str(kbsf), "--deep", str(deep), "--out", str(out)])
+    return kbsf, deep, summary
+
+
+def test_quick_ensemble_beats_random_and_records_its_choices(quick_ensemble, random_reward):
+    _, _, summary = quick_ensemble
+    learned = summary["validation_reward_per_aircraft"]["ensemble"]
+    assert learned > random_reward + 0.04 * abs(random_reward)  # measured: about -600
+
+
+def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(quick_ensemble):
+    from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION
+    from torchrl_atc.training.methods import ensemble
+    from torchrl_atc.training.ppo import PPOConfig, make_env
+
+    kbsf, deep, _ = quick_ensemble
+    method = ensemble(kbsf, deep)
+    cfg = PPOConfig()
+    env = make_env(cfg, method, "validation", 2, 0, scenarios=[0, 1])
+    models = method.make_models(env)
+    td = env.reset()
+    seen = torch.zeros(2, dtype=torch.long)
+    for _ in range(150):
+        with torch.no_grad():
+            td = models.policy(td)
+        mask = td[A, "mask"]
+        choice, action = td[ARBITER_ACTION][mask], td[A, "action"][mask]
+        assert torch.equal(action[choice == 0], td[KBSF_ACTION][mask][choice == 0])
+        assert torch.equal(action[choice == 1], td[DEEP_ACTION][mask][choice == 1])
+        seen += torch.bincount(choice, minlength=2)
+        td = env.step(td)["next"]
+    env.close()
+    assert (seen > 0).all()  # both sub-policies were used
+    # the sub-policies are frozen: only the arbitrator and its critic train
+    assert all(not p.requires_grad for p in models.frozen["kbsf"].parameters())
+    assert all(not p.requires_grad for p in models.frozen["deep"].parameters())
 
 
 def test_checkpoint_resumes_to_the_saved_state(quick_run):
