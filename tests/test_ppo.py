@@ -101,6 +101,8 @@ def test_quick_ensemble_beats_random_and_records_its_choices(quick_ensemble, ran
     _, _, summary = quick_ensemble
     learned = summary["validation_reward_per_aircraft"]["ensemble"]
     assert learned > random_reward + 0.04 * abs(random_reward)  # measured: about -600
+    shares = summary["validation_arbitration"]
+    assert len(shares) == 2 and abs(sum(shares) - 1) < 1e-9
 
 
 def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(quick_ensemble):

@@ -26,6 +26,7 @@ class DayScores:
     actions: torch.Tensor  # [B, 3] how often each action was chosen
     conflicts: torch.Tensor  # [B] aircraft-steps in loss of separation
     aircraft_steps: torch.Tensor  # [B]
+    arbitration: torch.Tensor | None = None  # [B, 2] an ensemble's choices: KBSF, deep MARL
 
     def per_aircraft(self, n_flights: int) -> torch.Tensor:
         """[B] the paper's figure: reward per aircraft-agent."""
@@ -47,9 +48,15 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
     actions = torch.zeros(b, 3, dtype=torch.int64)
     conflicts = torch.zeros(b, dtype=torch.int64)
     aircraft_steps = torch.zeros(b, dtype=torch.int64)
+    arbitration = None
     while running.any():
         td = policy(td)
         mask = td.get((A, "mask")) & running[:, None]
+        if (A, "arbiter_action") in td.keys(True):
+            arbitration = torch.zeros(b, 2, dtype=torch.int64) if arbitration is None else arbitration
+            choice = td.get((A, "arbiter_action"))
+            for a in range(2):
+                arbitration[:, a] += ((choice == a) & mask).sum(1)
         chosen = torch.where(mask, td.get((A, "action")), torch.full_like(mask, -1, dtype=torch.int64))
         for a in range(3):
             actions[:, a] += (chosen == a).sum(1)
@@ -62,4 +69,4 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
         conflicts += (nxt.get((A, "conflict")) & live).sum(1)
         running &= ~nxt.get("done").reshape(-1)
         td = root
-    return DayScores(scenario, reward, terms, actions, conflicts, aircraft_steps)
+    return DayScores(scenario, reward, terms, actions, conflicts, aircraft_steps, arbitration)

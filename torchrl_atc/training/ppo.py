@@ -221,11 +221,14 @@ def validate(cfg: PPOConfig, method: Method, models: Models, norms) -> dict:
     baseline = fly_days(env, ScheduledBaseline(), seed=cfg.seed).per_aircraft(n_flights).mean().item()
     env.close()
     value = learned.per_aircraft(n_flights).mean().item()
-    return {
+    out = {
         "validation_reward_per_aircraft": {"baseline": baseline, method.name: value},
         "gain_over_baseline_percent": 100 * (value - baseline) / abs(baseline),
         "validation_actions": (learned.actions.sum(0) / learned.actions.sum()).tolist(),
     }
+    if learned.arbitration is not None:  # how often the ensemble used KBSF / deep MARL
+        out["validation_arbitration"] = (learned.arbitration.sum(0) / learned.arbitration.sum()).tolist()
+    return out
 
 
 def _metrics(batch, models: Models, cfg: PPOConfig) -> dict:
