@@ -190,6 +190,7 @@ def train(cfg: PPOConfig, method: Method, resume: bool = False) -> dict:
         bar.update(batch.numel())
         metrics = _metrics(batch, models, cfg) | {k: sum(d[k] for d in losses) / len(losses) for k in losses[0]}
         metrics["update_seconds"] = time.perf_counter() - t0
+        metrics["aircraft_steps_per_s"] = int(batch.get((A, "mask")).sum()) / (time.perf_counter() - waited)
         timing["update_seconds"] += metrics["update_seconds"]
         timing["aircraft_steps"] += int(batch.get((A, "mask")).sum())
         for name, value in metrics.items():
