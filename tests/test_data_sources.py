@@ -9,7 +9,6 @@ import sys
 import zipfile
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from torchrl_atc.data import MissingDataError, data_dir as resolve_data_dir, default_source, fetch, format_report, load_source

@@ -7,7 +7,6 @@ import time
 
 import pytest
 import torch
-from tensordict import TensorDict
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ObservationNorm, ParallelEnv, RewardSum, SerialEnv, TransformedEnv, VecNormV2
 from torchrl.envs.utils import check_env_specs

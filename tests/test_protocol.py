@@ -1,6 +1,5 @@
 """The wire format of the bridge: exact round trips, and a ProtocolError for every malformed frame."""
 
-import json
 import struct
 
 import numpy as np

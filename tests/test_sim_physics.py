@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from synthetic import DEG_M, T0, eastbound, northbound, plans
+from synthetic import DEG_M, eastbound, northbound, plans
 from torchrl_atc.geodesy import haversine_m
 from torchrl_atc.sim import RewardWeights, SimConfig, Simulator
 from torchrl_atc.sim.config import KEEP, SLOW_DOWN, SPEED_UP
