@@ -34,8 +34,9 @@ class DayScores:
 
 
 @torch.no_grad()
-def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None) -> DayScores:
-    """Reset ``env`` (seeding it first if ``seed`` is given) and fly every scenario's day once."""
+def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None, recorder=None) -> DayScores:
+    """Reset ``env`` (seeding it first if ``seed`` is given) and fly every scenario's day once;
+    ``recorder`` (a :class:`~torchrl_atc.record.RolloutRecorder`) logs every step."""
     if seed is not None:
         env.set_seed(seed)
         torch.manual_seed(seed)
@@ -62,6 +63,8 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
             actions[:, a] += (chosen == a).sum(1)
         aircraft_steps += mask.sum(1)
         td, root = env.step_and_maybe_reset(td)
+        if recorder is not None:
+            recorder.record(td[running])
         nxt = td.get("next")
         live = running[:, None]
         reward += (nxt.get((A, "reward")).squeeze(-1) * live).sum(1).double()
