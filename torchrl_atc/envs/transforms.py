@@ -30,12 +30,14 @@ def deep_observation(with_grids: bool = True, out_key=OBSERVATION) -> Compose:
     return Compose(*parts)
 
 
-def masked_observation_norm(env: EnvBase, steps: int = 200, key=OBSERVATION, seed: int = 0) -> ObservationNorm:
-    """An ``ObservationNorm`` on ``key`` whose mean/std come from a random-policy rollout of
-    ``env`` (``steps`` steps), counting only slots that hold an aircraft."""
+def masked_observation_norm(env: EnvBase, steps: int = 200, key=OBSERVATION, seed: int = 0,
+                            out_key=None) -> ObservationNorm:
+    """An ``ObservationNorm`` of ``key`` (into ``out_key``, default in place) whose mean/std
+    come from a random-policy rollout of ``env`` (``steps`` steps), counting only slots that
+    hold an aircraft."""
     torch.manual_seed(seed)
     env.set_seed(seed)
     data = env.rollout(steps, break_when_any_done=False)
     x = data.get(key)[data.get((A, "mask"))]
     loc, scale = x.mean(0), x.std(0).clamp_min(1e-6)
-    return ObservationNorm(loc=loc, scale=scale, in_keys=[key], standard_normal=True)
+    return ObservationNorm(loc=loc, scale=scale, in_keys=[key], out_keys=[out_key or key], standard_normal=True)

@@ -14,6 +14,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 A = "aircraft"
+LATENESS = 6  # index of lateness_s in the local features (torchrl_atc.sim.LOCAL_FEATURES)
 
 
 @dataclass
@@ -26,6 +27,7 @@ class DayScores:
     actions: torch.Tensor  # [B, 3] how often each action was chosen
     conflicts: torch.Tensor  # [B] aircraft-steps in loss of separation
     aircraft_steps: torch.Tensor  # [B]
+    lateness_s: torch.Tensor | None = None  # [B] summed over aircraft-steps, late only (s)
     arbitration: torch.Tensor | None = None  # [B, 2] an ensemble's choices: KBSF, deep MARL
 
     def per_aircraft(self, n_flights: int) -> torch.Tensor:
@@ -49,6 +51,7 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
     actions = torch.zeros(b, 3, dtype=torch.int64)
     conflicts = torch.zeros(b, dtype=torch.int64)
     aircraft_steps = torch.zeros(b, dtype=torch.int64)
+    lateness = torch.zeros(b, dtype=torch.float64)
     arbitration = None
     while running.any():
         td = policy(td)
@@ -62,6 +65,8 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
         for a in range(3):
             actions[:, a] += (chosen == a).sum(1)
         aircraft_steps += mask.sum(1)
+        late = td.get((A, "local"))[..., LATENESS].double().clamp_min(0.0)
+        lateness += (late * mask).sum(1)
         td, root = env.step_and_maybe_reset(td)
         if recorder is not None:
             recorder.record(td[running])
@@ -72,4 +77,4 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
         conflicts += (nxt.get((A, "conflict")) & live).sum(1)
         running &= ~nxt.get("done").reshape(-1)
         td = root
-    return DayScores(scenario, reward, terms, actions, conflicts, aircraft_steps, arbitration)
+    return DayScores(scenario, reward, terms, actions, conflicts, aircraft_steps, lateness, arbitration)

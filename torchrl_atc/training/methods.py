@@ -43,17 +43,23 @@ def _no_transforms():
     return []
 
 
+LOCAL_NORM, NEIGHBOURS_NORM = (A, "local_norm"), (A, "neighbours_norm")
+
+
 def _ddmarl_models(env) -> Models:
-    own = env.observation_spec[LOCAL].shape[-1]
-    intruder = env.observation_spec[NEIGHBOURS].shape[-1]
-    actor = categorical_actor(IntruderEncoderNet(own, intruder, 3), in_keys=[LOCAL, NEIGHBOURS])
-    critic = ValueOperator(IntruderEncoderNet(own, intruder, 1), in_keys=[LOCAL, NEIGHBOURS], out_keys=[KEYS["value"]])
+    own = env.observation_spec[LOCAL_NORM].shape[-1]
+    intruder = env.observation_spec[NEIGHBOURS_NORM].shape[-1]
+    keys = [LOCAL_NORM, NEIGHBOURS_NORM]
+    actor = categorical_actor(IntruderEncoderNet(own, intruder, 3), in_keys=keys)
+    critic = ValueOperator(IntruderEncoderNet(own, intruder, 1), in_keys=keys, out_keys=[KEYS["value"]])
     return Models(policy=actor, actor=actor, critic=critic)
 
 
 def ddmarl() -> Method:
-    """Brittain & Wei's shared PPO over the ownship and its nearest intruders."""
-    return Method("ddmarl", _no_transforms, [LOCAL, NEIGHBOURS], _ddmarl_models)
+    """Brittain & Wei's shared PPO over the ownship and its nearest intruders (normalised
+    copies of the raw features, which stay for logs and evaluation)."""
+    return Method("ddmarl", _no_transforms, [LOCAL, NEIGHBOURS], _ddmarl_models,
+                  norm_out_keys=[LOCAL_NORM, NEIGHBOURS_NORM])
 
 
 def _ensemble_transforms():

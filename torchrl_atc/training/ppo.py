@@ -86,6 +86,7 @@ class Method:
     transforms: Callable[[], list[Transform]]  # observation transforms, before normalisation
     norm_keys: list  # observation keys that get a masked ObservationNorm
     make_models: Callable[[TransformedEnv], Models]
+    norm_out_keys: list | None = None  # where the normalised keys go (default: in place)
     fixed_norms: list = field(default_factory=list)  # ObservationNorms that are not fitted here
 
 
@@ -104,9 +105,9 @@ def make_env(cfg: PPOConfig, method: Method, split: str, n: int, seed: int, norm
 
 def _fit_norms(cfg: PPOConfig, method: Method) -> list[ObservationNorm]:
     norms = []
-    for key in method.norm_keys:
+    for key, out_key in zip(method.norm_keys, method.norm_out_keys or method.norm_keys):
         probe = make_env(cfg, method, "train", cfg.scenarios_per_env, cfg.seed, norms)
-        norms.append(masked_observation_norm(probe, steps=100, key=key, seed=cfg.seed))
+        norms.append(masked_observation_norm(probe, steps=100, key=key, seed=cfg.seed, out_key=out_key))
         probe.close()
     return norms
 
