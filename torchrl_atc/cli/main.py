@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from torchrl_atc.cli import bench, data_cmd, demo, logs_cmd, sim_cmd
+from torchrl_atc.cli import bench, data_cmd, demo, evaluate_cmd, logs_cmd, sim_cmd
 from torchrl_atc.data.errors import DataFormatError
 
 
@@ -20,7 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--data-dir", default=None, help="where the real data lives (default: $TORCHRL_ATC_DATA or a user cache dir)"
     )
     groups = parser.add_subparsers(dest="group", required=True)
-    for module in (demo, data_cmd, sim_cmd, bench, logs_cmd):
+    for module in (demo, data_cmd, sim_cmd, evaluate_cmd, bench, logs_cmd):
         module.register(groups)
     return parser
 

@@ -275,3 +275,16 @@ def parse_config(argv, default_out: str) -> tuple[PPOConfig, bool]:
         if value is not None:
             setattr(cfg, name, value)
     return cfg, resume
+
+
+def load_trained(cfg: PPOConfig, method: Method, checkpoint: str | Path, split: str, scenarios: list[int]):
+    """(env, greedy-ready policy) of a method trained by :func:`train`, from its checkpoint:
+    the observation normalisation and the trained actor are restored, frozen parts reloaded."""
+    state = torch.load(checkpoint, weights_only=True)
+    out_keys = method.norm_out_keys or method.norm_keys
+    norms = [ObservationNorm(loc=loc, scale=scale, in_keys=[key], out_keys=[out], standard_normal=True)
+             for (loc, scale), key, out in zip(state["norms"], method.norm_keys, out_keys)]
+    env = make_env(cfg, method, split, len(scenarios), cfg.seed, norms, scenarios=scenarios)
+    models = method.make_models(env)
+    models.actor.load_state_dict(state["actor"])
+    return env, models.policy
