@@ -7,7 +7,7 @@ import torch
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import RandomPolicy
 
-from test_recipes import load_recipe
+from conftest import load_recipe
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.envs.transforms import deep_observation
 from torchrl_atc.evaluation import fly_days
@@ -66,13 +66,6 @@ def random_reward():
     return value  # measured: -710 (baseline -673)
 
 
-@pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ppo")
-    ppo = load_recipe("ppo")
-    return ppo, out, ppo.main(["--quick", "--out", str(out)])
-
-
 def test_quick_ppo_beats_random_on_validation(quick_run, random_reward):
     ppo, out, summary = quick_run
     learned = summary["validation_reward_per_aircraft"]["ppo"]
@@ -85,16 +78,6 @@ def test_quick_ddmarl_beats_random_on_validation(tmp_path, random_reward):
     assert summary["method"] == "ddmarl"
     learned = summary["validation_reward_per_aircraft"]["ddmarl"]
     assert learned > random_reward + 0.04 * abs(random_reward)  # measured: about -656
-
-
-@pytest.fixture(scope="module")
-def quick_ensemble(quick_run, tmp_path_factory):
-    _, ppo_out, _ = quick_run
-    out = tmp_path_factory.mktemp("ensemble")
-    load_recipe("kbsf").main(["--quick", "--out", str(out / "kbsf")])
-    kbsf, deep = out / "kbsf" / "medium" / "kbsf.pt", ppo_out / "medium" / "checkpoint.pt"
-    summary = load_recipe("ensemble").main(["--quick", "--kbsf", str(kbsf), "--deep", str(deep), "--out", str(out)])
-    return kbsf, deep, summary
 
 
 def test_quick_ensemble_beats_random_and_records_its_choices(quick_ensemble, random_reward):

@@ -8,19 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import load_recipe
 from torchrl_atc.modules.kbsf import KBSFPolicy
-
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
-
-
-def load_recipe(name: str):
-    """A recipe script as a module (recipes are scripts, not a package)."""
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
 
 def test_kbsf_recipe_quick(tmp_path):
     kbsf = load_recipe("kbsf")
