@@ -1,9 +1,6 @@
 """The recipes' quick settings run end to end and leave what they promise."""
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 import torch
