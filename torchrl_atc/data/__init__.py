@@ -11,11 +11,11 @@ from torchrl_atc.data.paths import data_dir
 from torchrl_atc.data.regions import REGIONS, Box, region
 from torchrl_atc.data.scenarios import SPLITS, ScenarioSet, entry_shifts, split_seeds
 from torchrl_atc.data.so6 import read_so6
-from torchrl_atc.data.sources import default_source, load_source
+from torchrl_atc.data.sources import default_source, ensure_default_source, load_source
 from torchrl_atc.data.stats import active_counts, day_info
 
 __all__ = [
     "Box", "DataFormatError", "FlightPlans", "MissingDataError", "REGIONS", "SPLITS", "ScenarioSet",
     "active_counts", "data_dir", "day_info", "default_source", "entry_shifts", "fetch", "format_report",
-    "load_source", "read_elsa_m1", "read_so6", "region", "split_seeds",
+    "ensure_default_source", "load_source", "read_elsa_m1", "read_so6", "region", "split_seeds",
 ]
