@@ -12,7 +12,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 demo: setup
-	$(VENV)/bin/torchrl-atc demo
+	$(PY) recipes/paper.py --quick
 
 test: setup
 	$(PY) -m pytest -q
