@@ -132,11 +132,16 @@ def figures(results: dict, out: Path) -> list[Path]:
     methods = list(next(iter(results["presets"].values())))
     fig, ax = plt.subplots(figsize=(8, 4))
     width = 0.8 / len(methods)
+    lows, highs = [], []
     for i, method in enumerate(methods):
         values = [results["presets"][p][method]["reward_per_aircraft"] for p in presets]
         errors = [results["presets"][p][method]["stderr"] for p in presets]
         ax.bar([j + i * width for j in range(len(presets))], values, width, yerr=errors, capsize=3, label=method,
                error_kw={"ecolor": "red"})
+        lows += [v - e for v, e in zip(values, errors)]
+        highs += [v + e for v, e in zip(values, errors)]
+    span = max(highs) - min(lows) or 1.0
+    ax.set_ylim(min(lows) - 0.3 * span, max(highs) + 0.1 * span)  # the differences, not the zero line
     ax.set_xticks([j + 0.4 - width / 2 for j in range(len(presets))], presets)
     ax.set_ylabel("reward per aircraft-agent")
     ax.legend(fontsize=8)
