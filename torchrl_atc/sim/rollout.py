@@ -7,7 +7,7 @@ tests share; learning code goes through :class:`torchrl_atc.envs.ATCEnv` instead
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -42,7 +42,6 @@ class RolloutSummary:
     truncated: int  # scenarios the horizon cap ended
     unfinished: int  # aircraft still waiting or airborne when the horizon cap ended them
     seconds: float = 0.0
-    extra: dict = field(default_factory=dict)
 
     @property
     def reward_per_aircraft(self) -> float:
@@ -50,12 +49,12 @@ class RolloutSummary:
         return sum(self.reward_terms.values()) / (self.flights * self.scenarios)
 
     def as_dict(self) -> dict:
-        out = {k: v for k, v in self.__dict__.items() if k != "extra"}
+        out = dict(self.__dict__)
         out["reward_per_aircraft"] = self.reward_per_aircraft
         out["reward_terms_per_aircraft"] = {
             k: v / (self.flights * self.scenarios) for k, v in self.reward_terms.items()
         }
-        return out | self.extra
+        return out
 
 
 def rollout(sim: Simulator, shifts_s: np.ndarray, policy: Policy = keep_schedule) -> RolloutSummary:
