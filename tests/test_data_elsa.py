@@ -115,6 +115,20 @@ def test_repeated_times_are_merged_and_short_flights_dropped(tmp_path, m1_lines)
     assert plans.lat_deg[1] == ref.lat_deg[2]  # the merged point is gone, the first kept
 
 
+# breakage -> (point, part of the point, new text) for edit_point
+POINT_EDITS = {
+    "lat_abc": (3, 0, "abc"),
+    "lon_empty": (2, 1, ""),
+    "fl_abc": (1, 2, "FL380"),
+    "bad_date": (3, 3, "2010-13-06 5:1:57:0"),
+    "bad_clock": (3, 3, "2010-05-06 25:1:57:0"),
+    "backwards": (3, 3, "2010-05-06 0:0:1:0"),
+    "lat_range": (3, 0, "91.5"),
+    "lon_range": (3, 1, "-180.5"),
+    "commas": (2, 4, "1,2"),
+}
+
+
 @pytest.mark.parametrize(
     "breakage, line, field, point, words",
     [
@@ -135,26 +149,10 @@ def test_repeated_times_are_merged_and_short_flights_dropped(tmp_path, m1_lines)
 def test_broken_copies_name_file_line_and_field(tmp_path, m1_lines, breakage, line, field, point, words):
     lines = list(m1_lines)
     i = line - 1
-    if breakage == "truncated":
+    if breakage in POINT_EDITS:
+        lines[i] = edit_point(lines[i], *POINT_EDITS[breakage])
+    elif breakage == "truncated":
         lines[i] = "\t".join(lines[i].rstrip("\t").split("\t")[:-2])
-    elif breakage == "lat_abc":
-        lines[i] = edit_point(lines[i], 3, 0, "abc")
-    elif breakage == "lon_empty":
-        lines[i] = edit_point(lines[i], 2, 1, "")
-    elif breakage == "fl_abc":
-        lines[i] = edit_point(lines[i], 1, 2, "FL380")
-    elif breakage == "bad_date":
-        lines[i] = edit_point(lines[i], 3, 3, "2010-13-06 5:1:57:0")
-    elif breakage == "bad_clock":
-        lines[i] = edit_point(lines[i], 3, 3, "2010-05-06 25:1:57:0")
-    elif breakage == "backwards":
-        lines[i] = edit_point(lines[i], 3, 3, "2010-05-06 0:0:1:0")
-    elif breakage == "lat_range":
-        lines[i] = edit_point(lines[i], 3, 0, "91.5")
-    elif breakage == "lon_range":
-        lines[i] = edit_point(lines[i], 3, 1, "-180.5")
-    elif breakage == "commas":
-        lines[i] = edit_point(lines[i], 2, 4, "1,2")
     elif breakage == "header":
         lines[0] = "1669\tNflights"
     elif breakage == "n_points":
