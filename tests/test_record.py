@@ -15,6 +15,7 @@ from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.modules.reference import LocalSearch
 from torchrl_atc.record import RolloutRecorder, kbsf_transitions, read_records, read_steps
+from torchrl_atc.record.mcap_log import DECIMALS
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +47,26 @@ def test_a_recorded_rollout_reads_back(recorded):
     geo = next(g for g in collections if g["features"])
     lon, lat = geo["features"][0]["geometry"]["coordinates"]
     assert 5 < lon < 21 and 35 < lat < 49  # the Rome ACC, in degrees
+
+
+def test_recorded_numbers_keep_their_stated_resolution(tmp_path):
+    env = ATCEnv("elsa", split="validation", scenarios=[0], backend="inproc")
+    td = env.reset()
+    for _ in range(120):  # into the busy hours
+        td = env.rand_step(td)["next"]
+    td = env.rand_step(td)
+    env.close()
+    with RolloutRecorder(tmp_path / "one.mcap", {}) as rec:
+        rec.record(td)
+    (step,) = read_steps(tmp_path / "one.mcap")[0]
+    slot = step["slot"]
+    assert len(slot) > 10  # the stored day has about 40 aircraft airborne at once here
+    for name, value in (("local", td["aircraft", "local"][0, slot]), ("neighbours", td["aircraft", "neighbours"][0, slot]),
+                        ("reward_terms", td["next", "aircraft", "reward_terms"][0, slot])):
+        half_unit = 0.5 * 10.0 ** -torch.tensor(DECIMALS[name], dtype=torch.float64)
+        error = (step[name].double() - value.double()).abs()
+        assert (error <= half_unit + 1e-6 * value.double().abs()).all(), name
+    assert torch.equal(step["grids"], td["aircraft", "grids"][0, slot])
 
 
 def test_recorded_transitions_feed_kbsf(recorded):

@@ -11,6 +11,10 @@ timestamped with the scenario's clock:
   slot indices, flight, observation (local, neighbours, grids), action, reward and its terms,
   conflict, done.
 
+Numbers are written at the resolution their units need (:data:`DECIMALS`: 0.6 m of
+latitude, 0.01 m/s, 1 m of distance, 10⁻⁶ of reward...), not as full float reprs: that
+halves the file, and every value still reads back within half a unit of its last decimal.
+
 Messages are written in compressed chunks as the run goes and the file is flushed after
 every chunk, so a killed run leaves a file that :func:`read_steps` reads up to its last
 complete chunk.
@@ -29,6 +33,17 @@ from mcap.records import Channel, Message, Metadata, Schema
 from tensordict import TensorDict, TensorDictBase
 
 A = "aircraft"
+DECIMALS = {
+    "local": (7, 7, 2, 4, 4, 0, 1),  # rad, rad, m/s, sin, cos, m, s
+    "neighbours": (0, 2, 0),  # m, m/s, m
+    "grids": (0,),  # aircraft counts
+    "reward": (6,),
+    "reward_terms": (6, 6, 6, 6),
+}
+"""Decimal places kept per column of each recorded float field."""
+COORDINATE_DECIMALS = 6
+"""Decimal places of the GeoJSON longitudes and latitudes, in degrees (0.1 m)."""
+
 STEP_SCHEMA = {
     "title": "torchrl_atc.Step",
     "type": "object",
@@ -39,12 +54,14 @@ STEP_SCHEMA = {
         "n_neighbours": {"type": "integer", "description": "nearest aircraft observed"},
         "slot": {"type": "array", "items": {"type": "integer"}},
         "flight": {"type": "array", "items": {"type": "integer"}},
-        "local": {"type": "array", "description": "[n, 7] lat rad, lon rad, speed m/s, sin/cos heading, m to go, s late"},
-        "neighbours": {"type": "array", "description": "[n, N, 3] distance m, range rate m/s, altitude difference m"},
-        "grids": {"type": "array", "description": "[n, 2, 3, 3] aircraft counts"},
+        "local": {"type": "array", "description": "[n, 7] lat rad, lon rad, speed m/s, sin/cos heading, m to go, s late; "
+                  f"decimals {DECIMALS['local']}"},
+        "neighbours": {"type": "array", "description": "[n, N, 3] distance m, range rate m/s, altitude difference m; "
+                       f"decimals {DECIMALS['neighbours']}"},
+        "grids": {"type": "array", "description": "[n, 2, 3, 3] aircraft counts (integers)"},
         "action": {"type": "array", "items": {"type": "integer"}, "description": "0 slow down, 1 keep, 2 speed up"},
-        "reward": {"type": "array", "items": {"type": "number"}},
-        "reward_terms": {"type": "array", "description": "[n, 4] conflict, congestion, delay, fuel"},
+        "reward": {"type": "array", "items": {"type": "number"}, "description": f"decimals {DECIMALS['reward']}"},
+        "reward_terms": {"type": "array", "description": f"[n, 4] conflict, congestion, delay, fuel; decimals {DECIMALS['reward_terms']}"},
         "conflict": {"type": "array", "items": {"type": "boolean"}},
         "done": {"type": "array", "items": {"type": "boolean"}},
     },
@@ -93,6 +110,14 @@ class RolloutRecorder:
             t_ns = int(td.get("time_s")[b].item() * 1e9)
             scenario = int(td.get("scenario")[b])
             local = td.get((A, "local"))[b, slot]
+            fields = {
+                "local": local,
+                "neighbours": td.get((A, "neighbours"))[b, slot],
+                "grids": td.get((A, "grids"))[b, slot],
+                "reward": nxt.get((A, "reward"))[b, slot, 0],
+                "reward_terms": nxt.get((A, "reward_terms"))[b, slot],
+            }
+            fields = {name: _rounded(value, DECIMALS[name]) for name, value in fields.items()}
             step = {
                 "scenario": scenario,
                 "time_s": float(td.get("time_s")[b]),
@@ -100,12 +125,8 @@ class RolloutRecorder:
                 "n_neighbours": int(td.get((A, "neighbours")).shape[-2]),
                 "slot": slot.tolist(),
                 "flight": td.get((A, "flight"))[b, slot].tolist(),
-                "local": local.tolist(),
-                "neighbours": td.get((A, "neighbours"))[b, slot].tolist(),
-                "grids": td.get((A, "grids"))[b, slot].tolist(),
+                **fields,
                 "action": td.get((A, "action"))[b, slot].tolist(),
-                "reward": nxt.get((A, "reward"))[b, slot, 0].tolist(),
-                "reward_terms": nxt.get((A, "reward_terms"))[b, slot].tolist(),
                 "conflict": nxt.get((A, "conflict"))[b, slot].tolist(),
                 "done": nxt.get((A, "done"))[b, slot, 0].tolist(),
             }
@@ -113,17 +134,19 @@ class RolloutRecorder:
             features = [
                 {
                     "type": "Feature",
-                    "geometry": {"type": "Point", "coordinates": [math.degrees(lon), math.degrees(lat)]},
+                    "geometry": {"type": "Point", "coordinates": [round(math.degrees(lon), COORDINATE_DECIMALS),
+                                                                  round(math.degrees(lat), COORDINATE_DECIMALS)]},
                     "properties": {"flight": f, "action": a, "reward": round(r, 3), "conflict": c},
                 }
                 for (lat, lon), f, a, r, c in zip(local[:, :2].tolist(), step["flight"], step["action"],
                                                   step["reward"], step["conflict"])
             ]
             geo = {"type": "FeatureCollection", "features": features}
-            self._write(f"/traffic/{scenario}", self._geo_schema, t_ns, {"geojson": json.dumps(geo)})
+            self._write(f"/traffic/{scenario}", self._geo_schema, t_ns, {"geojson": json.dumps(geo, separators=(",", ":"))})
 
     def _write(self, topic: str, schema: int, t_ns: int, payload: dict) -> None:
-        self._writer.add_message(self._channel(topic, schema), t_ns, json.dumps(payload).encode(), t_ns, self._sequence)
+        data = json.dumps(payload, separators=(",", ":")).encode()
+        self._writer.add_message(self._channel(topic, schema), t_ns, data, t_ns, self._sequence)
         self._sequence += 1
         self._file.flush()  # a finished chunk reaches the disk at once
 
@@ -138,6 +161,16 @@ class RolloutRecorder:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _rounded(values: torch.Tensor, decimals: tuple[int, ...]) -> list:
+    """``values`` as nested lists, its last dimension rounded to ``decimals`` places per
+    column (whole numbers as ints). Rounding happens in float64, so a value's repr is as
+    short as its decimals."""
+    if not any(decimals):
+        return values.round().long().tolist()
+    scale = torch.tensor([10.0**d for d in decimals], dtype=torch.float64)
+    return (torch.round(values.double() * scale) / scale).tolist()
 
 
 def read_records(path: str | Path):
