@@ -60,7 +60,7 @@ def test_recorded_numbers_keep_their_stated_resolution(tmp_path):
         rec.record(td)
     (step,) = read_steps(tmp_path / "one.mcap")[0]
     slot = step["slot"]
-    assert len(slot) > 10  # the stored day has about 40 aircraft airborne at once here
+    assert len(slot) > 10  # enough aircraft airborne to mean something
     for name, value in (("local", td["aircraft", "local"][0, slot]), ("neighbours", td["aircraft", "neighbours"][0, slot]),
                         ("reward_terms", td["next", "aircraft", "reward_terms"][0, slot])):
         half_unit = 0.5 * 10.0 ** -torch.tensor(DECIMALS[name], dtype=torch.float64)
