@@ -31,8 +31,9 @@ PAPER_GAINS = {
     "medium": {"ddmarl": 6.2, "local_search": 8.9, "ppo": 7.0, "kbsf": 9.2, "ensemble": 12.1},
     "low": {"ddmarl": 10.3, "local_search": 10.1, "ppo": 11.3, "kbsf": 18.3, "ensemble": 18.8},
 }
-FULL = {"presets": ["high", "medium", "low"], "ppo_frames": 20_000, "episodes": 30, "kbsf": []}
-QUICK = {"presets": ["medium"], "ppo_frames": None, "episodes": 4, "kbsf": ["--quick"]}
+# extra arguments of the training recipes: none means each recipe's own full budget
+FULL = {"presets": ["high", "medium", "low"], "episodes": 30, "kbsf": [], "ppo": []}
+QUICK = {"presets": ["medium"], "episodes": 4, "kbsf": ["--quick"], "ppo": ["--quick"]}
 
 
 def load(name: str):
@@ -57,13 +58,12 @@ def main(argv=None) -> dict:
     source = ensure_default_source(args.data_dir)
     print(f"traffic: {source}")
     out = Path(args.out)
-    ppo_budget = ["--quick"] if plan["ppo_frames"] is None else ["--frames", str(plan["ppo_frames"])]
     for preset in plan["presets"]:
         common = ["--reward", preset, "--source", source]
         load("kbsf").main([*plan["kbsf"], *common, "--out", str(out / "kbsf")])
-        load("ppo").main([*ppo_budget, *common, "--out", str(out / "ppo")])
-        load("ddmarl").main([*ppo_budget, *common, "--out", str(out / "ddmarl")])
-        load("ensemble").main([*ppo_budget, *common, "--out", str(out / "ensemble"),
+        load("ppo").main([*plan["ppo"], *common, "--out", str(out / "ppo")])
+        load("ddmarl").main([*plan["ppo"], *common, "--out", str(out / "ddmarl")])
+        load("ensemble").main([*plan["ppo"], *common, "--out", str(out / "ensemble"),
                                "--kbsf", str(out / "kbsf" / preset / "kbsf.pt"),
                                "--deep", str(out / "ppo" / preset / "checkpoint.pt")])
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
