@@ -224,3 +224,26 @@ def test_local_search_over_nng_flies_exactly_as_in_process():
         env.close()
     assert torch.equal(scores[0].reward, scores[1].reward) and torch.equal(scores[0].actions, scores[1].actions)
     assert scores[0].actions[0, 0] + scores[0].actions[0, 2] > 0  # it does deviate from the schedule
+
+
+def test_reward_weights_of_ones_own_cross_the_bridge():
+    from torchrl_atc.modules.reference import ConstantAction
+
+    def fuel_and_rest(reward, backend):
+        env = make_env(reward=reward, backend=backend)
+        td, terms = env.reset(), []
+        policy = ConstantAction(2)  # every aircraft speeds up: a fuel cost at every step
+        for _ in range(80):
+            td = env.step(policy(td))
+            terms.append(td["next", A, "reward_terms"][td[A, "mask"]].double().sum(0))
+            td = td["next"]
+        env.close()
+        return torch.stack(terms).sum(0)
+
+    high = fuel_and_rest("high", "inproc")
+    dear = fuel_and_rest({"fuel_per_mps2": -0.04}, "spawn")
+    assert high[3] < 0
+    assert dear[3].item() == pytest.approx(2 * high[3].item(), rel=1e-5)  # high's fuel weight is −0.02
+    assert torch.allclose(dear[:3], high[:3])
+    with pytest.raises(RemoteError, match="unknown reward weights \\['fuel'\\]"):
+        make_env(reward={"fuel": -0.04}, backend="spawn")

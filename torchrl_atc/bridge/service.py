@@ -37,7 +37,7 @@ class SessionConfig:
     split: str = "train"
     scenarios: list[int] | None = None  # indices into the split; default all of it
     batch: int = 1  # scenarios stepped at once
-    reward: str = "medium"  # a REWARD_PRESETS name
+    reward: str | dict = "medium"  # a REWARD_PRESETS name, or RewardWeights fields
     seed: int = 0  # order in which scenarios are drawn
     slots: int | None = None  # default: enough for every scenario of the pool
     options: dict = field(default_factory=dict)  # SimConfig fields to override

@@ -67,7 +67,8 @@ class ATCEnv(EnvBase):
         split: scenario split to draw from (``train``, ``validation``, ``test``).
         scenarios: indices into the split to draw from (default: all of it).
         num_scenarios: B, scenarios stepped at once.
-        reward: reward preset (``high``, ``medium``, ``low``, ``conflict_only``).
+        reward: reward preset (``high``, ``medium``, ``low``, ``conflict_only``), or a dict
+            of :class:`~torchrl_atc.sim.RewardWeights` fields, e.g. ``{"fuel_per_mps2": -0.04}``.
         backend: ``spawn`` (default), ``connect`` or ``inproc``.
         url: server address for ``connect``; for ``spawn``, where the child listens.
         seed: seed of the order in which scenarios are drawn.
@@ -87,7 +88,7 @@ class ATCEnv(EnvBase):
         split: str = "train",
         scenarios: list[int] | None = None,
         num_scenarios: int = 1,
-        reward: str = "medium",
+        reward: str | dict = "medium",
         backend: str = "spawn",
         url: str | None = None,
         seed: int = 0,

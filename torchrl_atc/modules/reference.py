@@ -1,6 +1,8 @@
 """The paper's two simplest benchmarks as TensorDictModules over ``ATCEnv``'s keys.
 
 - :class:`ScheduledBaseline`: every aircraft keeps its scheduled speed ("keep" every step).
+  It is the :class:`ConstantAction` of "keep"; "speed up" every step is the ablations'
+  reference for a policy that has learned only to hurry.
 - :class:`LocalSearch`: each airborne aircraft takes the action with the highest global
   reward of the next step, assuming every other aircraft keeps its speed. It reads the
   simulator's vectorised look-ahead, ``("aircraft", "lookahead")``, which ``ATCEnv`` observes
@@ -22,15 +24,28 @@ ACTION = ("aircraft", "action")
 LOOKAHEAD = ("aircraft", "lookahead")
 
 
-class ScheduledBaseline(TensorDictModuleBase):
-    """Keep the scheduled speed: the paper's baseline."""
+class ConstantAction(TensorDictModuleBase):
+    """The same action for every aircraft at every step: 0 slow down, 1 keep, 2 speed up."""
 
     in_keys = [MASK]
     out_keys = [ACTION]
 
+    def __init__(self, action: int):
+        super().__init__()
+        if action not in (0, 1, 2):
+            raise ValueError(f"action must be 0 (slow down), 1 (keep) or 2 (speed up), not {action!r}")
+        self.action = action
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask = tensordict.get(MASK)
-        return tensordict.set(ACTION, torch.full_like(mask, KEEP, dtype=torch.int64))
+        return tensordict.set(ACTION, torch.full_like(mask, self.action, dtype=torch.int64))
+
+
+class ScheduledBaseline(ConstantAction):
+    """Keep the scheduled speed: the paper's baseline."""
+
+    def __init__(self):
+        super().__init__(KEEP)
 
 
 class LocalSearch(TensorDictModuleBase):

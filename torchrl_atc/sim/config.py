@@ -9,7 +9,8 @@ marked ``Choice:`` below with the reason.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
 
 from torchrl_atc.geodesy import FEET_M
 
@@ -121,9 +122,17 @@ class SimConfig:
             raise ValueError(f"step_s={self.step_s} is not a whole number of substep_s={self.substep_s}")
         return n
 
-    def with_reward(self, preset: str) -> "SimConfig":
-        """This config with one of :data:`REWARD_PRESETS` as its reward."""
+    def with_reward(self, reward: str | Mapping[str, float | str]) -> SimConfig:
+        """This config with a reward: the name of one of :data:`REWARD_PRESETS`, or
+        :class:`RewardWeights` fields (the others at their defaults), e.g.
+        ``{"fuel_per_mps2": -0.04}`` for a dearer fuel than "high"."""
+        if isinstance(reward, Mapping):
+            unknown = set(reward) - {f.name for f in fields(RewardWeights)}
+            if unknown:
+                known = sorted(f.name for f in fields(RewardWeights))
+                raise ValueError(f"unknown reward weights {sorted(unknown)}; known: {known}")
+            return replace(self, reward=RewardWeights(**reward))
         try:
-            return replace(self, reward=REWARD_PRESETS[preset])
-        except KeyError:
-            raise ValueError(f"unknown reward preset {preset!r}; choose from {sorted(REWARD_PRESETS)}") from None
+            return replace(self, reward=REWARD_PRESETS[reward])
+        except (KeyError, TypeError):
+            raise ValueError(f"unknown reward preset {reward!r}; choose from {sorted(REWARD_PRESETS)}") from None
