@@ -228,6 +228,9 @@ def test_array_defects():
     malformed(raw_frame(arrays=raw_array(b"a", 3, (2**63, 2**63), b"", offset=off), n_arrays=1), "runs past the end")
     malformed(raw_frame(arrays=raw_array(b"\xff\xfe", 0, (1,), b"\1", offset=off), n_arrays=1), "not UTF-8")
     malformed(raw_frame(arrays=raw_array(b"a", 0, (1,), b"\1", offset=off), n_arrays=2), "truncated in the header")
+    twice = raw_array(b"a", 0, (2,), b"\1\2", offset=off)
+    malformed(raw_frame(arrays=twice + raw_array(b"a", 0, (2,), b"\3\4", offset=off + len(twice)), n_arrays=2),
+              "array 'a' appears twice")
     # a name longer than the frame
     head = struct.pack("<HBB", 60000, 0, 1) + struct.pack("<Q", 1)
     malformed(raw_frame(arrays=head + b"ab", n_arrays=1), "truncated in the header")

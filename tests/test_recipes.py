@@ -22,3 +22,21 @@ def test_kbsf_recipe_quick(tmp_path):
     assert json.loads((out / "summary.json").read_text())["samples"] == kbsf.QUICK["samples"]
     assert any(out.rglob("*.csv"))  # TorchRL's CSV logger wrote the grid
     assert torch.isfinite(policy.q).all()
+
+
+def test_ablations_recipe_quick(tmp_path):
+    ablations = load_recipe("ablations")
+    results = ablations.main(["--quick", "--only", "band", "--out", str(tmp_path)])
+    narrow, wide = (results["settings"][s.name]["methods"] for s in ablations.QUESTIONS["band"])
+    # the schedule never leaves the band, so the baseline is the same in both
+    assert wide["baseline"]["reward_per_aircraft"] == narrow["baseline"]["reward_per_aircraft"]
+    # a wider band lets "speed up" fly faster: more fuel, less lateness
+    assert wide["speed up"]["terms_per_aircraft"]["fuel"] < narrow["speed up"]["terms_per_aircraft"]["fuel"]
+    assert wide["speed up"]["mean_lateness_min"] < narrow["speed up"]["mean_lateness_min"]
+    assert narrow["slow down"]["gain_over_baseline_percent"] < 0 < narrow["local search"]["gain_over_baseline_percent"]
+    for methods in (narrow, wide):
+        picked = [m for m, row in methods.items() if row.get("picked_on_validation")]
+        assert len(picked) == 1 and picked[0].startswith("kbsf width")
+    md = (tmp_path / "results.md").read_text()
+    assert "### low, band ± 40 m/s" in md and json.loads((tmp_path / "results.json").read_text())["questions"] == {
+        "band": ["low", "low, band ± 40 m/s"]}

@@ -392,6 +392,8 @@ def test_handle_in_process_answers_malformed_frames_with_errors():
         (seed, "CONFIGURE first"),
         (encode(Message(P.STEP, {}, {"action": np.zeros((1, 3), np.int8)})), "RESET before STEP"),
         (encode(Message(P.CONFIGURE, {"settings": {"batch": -1}})), "batch must be at least 1"),
+        (encode(Message(P.CONFIGURE, {"settings": {"slots": 0}})), "slots must be a whole number"),
+        (encode(Message(P.CONFIGURE, {"settings": {"slots": 2.5}})), "slots must be a whole number"),
         (raw(P.SEED, b'{"seed": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"), "JSON"),
         (raw(P.SEED, ('{"seed": "' + "\U0001F600" * 200_000 + '"}').encode()), "must be int"),
     ]
@@ -407,6 +409,20 @@ def test_handle_in_process_answers_malformed_frames_with_errors():
     assert decode(reply).kind == P.HELLO | P.REPLY and not stop
     reply, stop = handle(service, encode(Message(P.SHUTDOWN)))
     assert decode(reply).kind == P.SHUTDOWN | P.REPLY and stop
+
+
+def test_actions_that_are_not_whole_numbers_are_refused_not_truncated():
+    service = SimService()
+    service.configure({"source": "elsa", "data_dir": os.environ["TORCHRL_ATC_DATA"], "split": "test", "scenarios": [0]})
+    keep = np.ones((1, service.n_slots), dtype=np.int8)
+    out = service.reset()
+    while not out["mask"].any():  # until the first aircraft is airborne
+        out = service.step(keep)
+    with pytest.raises(ValueError, match="integers 0, 1 or 2, got dtype float32"):
+        service.step(np.full((1, service.n_slots), 1.7, dtype=np.float32))
+    with pytest.raises(ValueError, match="0 \\(slow down\\), 1 \\(keep\\) or 2"):
+        service.step(np.full((1, service.n_slots), 3, dtype=np.int8))
+    service.step(keep)  # the session is still usable
 
 
 # ------------------------------------------------------------ ending servers

@@ -151,6 +151,8 @@ def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYT
             name = bytes(buf[pos : pos + name_len]).decode()
         except UnicodeDecodeError:
             raise ProtocolError(f"array {index} has a name that is not UTF-8") from None
+        if name in arrays:
+            raise ProtocolError(f"array {name!r} appears twice")
         pos += name_len
         pos += -pos % 8
         dtype = _DTYPES[code]

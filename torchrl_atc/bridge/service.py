@@ -65,6 +65,8 @@ class SimService:
         cfg = SessionConfig.from_dict(settings)
         if cfg.batch < 1:
             raise ValueError(f"batch must be at least 1, got {cfg.batch}")
+        if cfg.slots is not None and (not isinstance(cfg.slots, int) or cfg.slots < 1):
+            raise ValueError(f"slots must be a whole number of at least 1 (or null for enough), got {cfg.slots!r}")
         sim_fields = {f.name for f in fields(SimConfig)} - {"reward"}
         bad = set(cfg.options) - sim_fields
         if bad:
@@ -134,6 +136,8 @@ class SimService:
         action = np.asarray(action)
         if action.shape != (self.config.batch, self.n_slots):
             raise ValueError(f"action must have shape {(self.config.batch, self.n_slots)}, got {action.shape}")
+        if action.dtype.kind not in "iu":  # a float 1.7 would be truncated to "keep" unseen
+            raise ValueError(f"action must hold integers 0, 1 or 2, got dtype {action.dtype}")
         obs = self._result.observation
         agent_slots = self.slot_map.slot_of[obs.ids]
         result = self.sim.step(action[obs.scenario, agent_slots].astype(np.int64))

@@ -1,0 +1,168 @@
+"""Ablations: do our explanations of where the paper's ordering differs from ours hold?
+
+    python recipes/ablations.py                      # every question, full budgets
+    python recipes/ablations.py --quick --only band  # a smoke run of one question
+
+docs/results/paper/README.md explains three differences between our table and the paper's.
+Each question below tests one, on the scenarios of the paper's table (the first 30 test
+scenarios of the day) with the methods that need no deep training: the baseline, the
+constant policies "speed up" and "slow down", local search, and KBSF at the paper's budget
+(600,000 random-policy samples, 1,000 states) at several kernel widths, plus the width the
+validation scenarios pick (as recipes/kbsf.py does).
+
+- ``width``: is KBSF at the width the validation picks (10) only "always speed up"? Every
+  width's test score and action mix next to the constant policies, medium and low fuel.
+- ``fuel``: is "high" (−0.02 per (m/s)²) too cheap to keep a far-sighted policy near the
+  schedule? The same methods with the fuel weight doubled and quadrupled.
+- ``band``: does the speed band (schedule ± 20 m/s) cap what low fuel lets a policy win
+  back? The same methods with ± 40 m/s.
+
+Writes logs/ablations/results.json and results.md (one table per setting).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+
+from torchrl_atc.data import ensure_default_source
+from torchrl_atc.envs import ATCEnv
+from torchrl_atc.evaluation import fly_days
+from torchrl_atc.evaluation.compare import score
+from torchrl_atc.modules.reference import ConstantAction, LocalSearch, ScheduledBaseline
+from torchrl_atc.objectives.kbsf import KBSFModel, collect_random_transitions
+from torchrl_atc.sim import SimConfig
+from torchrl_atc.sim.config import SLOW_DOWN, SPEED_UP
+
+
+@dataclass(frozen=True)
+class Setting:
+    """A reward and simulator options to fly every method under."""
+
+    name: str
+    reward: str | tuple = "medium"  # a preset, or RewardWeights fields as (name, value) pairs
+    options: tuple = ()  # SimConfig fields to override, as (name, value) pairs
+
+    @property
+    def reward_arg(self):
+        return self.reward if isinstance(self.reward, str) else dict(self.reward)
+
+
+HIGH, DEAR, DEARER = (Setting(f"fuel {w:g}", (("fuel_per_mps2", w),)) for w in (-0.02, -0.04, -0.08))
+MEDIUM, LOW = Setting("medium"), Setting("low", "low")
+LOW_WIDE = Setting("low, band ± 40 m/s", "low", (("max_speed_offset_mps", 40.0),))
+QUESTIONS = {"width": [MEDIUM, LOW], "fuel": [HIGH, DEAR, DEARER], "band": [LOW, LOW_WIDE]}
+
+
+@dataclass
+class Budget:
+    samples: int = 600_000
+    states: int = 1000
+    widths: list[float] = field(default_factory=lambda: [0.1, 0.3, 1.0, 3.0, 10.0])
+    validation_scenarios: int = 4
+    test_scenarios: int = 30
+    collect_scenarios: int = 16
+
+
+QUICK = Budget(samples=40_000, states=150, widths=[1.0, 10.0], validation_scenarios=2, test_scenarios=4,
+               collect_scenarios=8)
+
+
+def run_setting(setting: Setting, budget: Budget, source: str, seed: int = 0) -> dict:
+    """Every method's test figures under ``setting`` (and KBSF's validation scores)."""
+    congestion = SimConfig().with_reward(setting.reward_arg).reward.congestion
+    env_kw = dict(reward=setting.reward_arg, sim_options=dict(setting.options), backend="inproc", seed=seed)
+
+    def fly(policy, split: str, n: int, lookahead: bool = False) -> dict:
+        env = ATCEnv(source, split=split, scenarios=list(range(n)), num_scenarios=n, lookahead=lookahead, **env_kw)
+        row = score(fly_days(env, policy, seed=seed), env.layout["flights"], congestion)
+        env.close()
+        return row
+
+    rows = {
+        "baseline": fly(ScheduledBaseline(), "test", budget.test_scenarios),
+        "slow down": fly(ConstantAction(SLOW_DOWN), "test", budget.test_scenarios),
+        "speed up": fly(ConstantAction(SPEED_UP), "test", budget.test_scenarios),
+        "local search": fly(LocalSearch(), "test", budget.test_scenarios, lookahead=True),
+    }
+    make_env = partial(ATCEnv, source, split="train", num_scenarios=budget.collect_scenarios, **env_kw)
+    model = KBSFModel(collect_random_transitions(make_env, budget.samples, seed=seed), budget.states, seed)
+    validation = {}
+    for width in budget.widths:
+        policy = model.fit(width).policy
+        validation[width] = fly(policy, "validation", budget.validation_scenarios)["reward_per_aircraft"]
+        rows[f"kbsf width {width:g}"] = fly(policy, "test", budget.test_scenarios)
+    picked = max(budget.widths, key=lambda w: (validation[w], -w))  # a tie keeps the narrower kernel
+    rows[f"kbsf width {picked:g}"]["picked_on_validation"] = True
+    base = rows["baseline"]["reward_per_aircraft"]
+    for row in rows.values():
+        row["gain_over_baseline_percent"] = 100 * (row["reward_per_aircraft"] - base) / abs(base)
+    return {"reward": setting.reward_arg, "options": dict(setting.options), "methods": rows,
+            "kbsf_validation_reward_per_aircraft": {f"{w:g}": v for w, v in validation.items()}}
+
+
+def markdown(results: dict) -> str:
+    """One table per setting, grouped by question."""
+    lines = [f"Reward per aircraft-agent on {results['test_scenarios']} test scenarios of {results['source']} "
+             f"(mean ± standard error); ★ the width the validation scenarios pick.", ""]
+    for question, names in results["questions"].items():
+        lines += [f"## {question}", ""]
+        for name in names:
+            setting = results["settings"][name]
+            lines += [f"### {name}", "",
+                      "| method | reward / aircraft | gain over baseline | slow / keep / speed up | mean lateness (min) | LoS aircraft-steps |",
+                      "|---|---|---|---|---|---|"]
+            for method, row in setting["methods"].items():
+                a = row["actions"]
+                star = " ★" if row.get("picked_on_validation") else ""
+                lines.append(f"| {method}{star} | {row['reward_per_aircraft']:.1f} ± {row['stderr']:.1f} | "
+                             f"{row['gain_over_baseline_percent']:+.1f} % | "
+                             f"{a['slow_down']:.2f} / {a['keep']:.2f} / {a['speed_up']:.2f} | "
+                             f"{row['mean_lateness_min']:.1f} | {row['losses_of_separation']:.0f} |")
+            lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", default=",".join(QUESTIONS), help=f"comma-separated questions of {list(QUESTIONS)}")
+    p.add_argument("--quick", action="store_true", help="small budgets and 4 test scenarios")
+    p.add_argument("--source", default=None)
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="logs/ablations")
+    args = p.parse_args(argv)
+    questions = args.only.split(",")
+    unknown = set(questions) - set(QUESTIONS)
+    if unknown:
+        p.error(f"unknown questions {sorted(unknown)}; choose from {list(QUESTIONS)}")
+    budget = QUICK if args.quick else Budget()
+    source = args.source or ensure_default_source(args.data_dir)
+    start = time.perf_counter()
+    settings = {}
+    for question in questions:
+        for setting in QUESTIONS[question]:
+            if setting.name not in settings:  # a setting shared by two questions runs once
+                print(f"{question}: {setting.name}", flush=True)
+                settings[setting.name] = run_setting(setting, budget, source, args.seed)
+    minutes = (time.perf_counter() - start) / 60
+    command = "python recipes/ablations.py" + " ".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
+    results = {"command": command, "minutes": minutes, "source": source, "seed": args.seed,
+               "test_scenarios": budget.test_scenarios, "budget": budget.__dict__,
+               "questions": {q: [s.name for s in QUESTIONS[q]] for q in questions}, "settings": settings}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "results.md").write_text(f"`{command}`: {minutes:.1f} min.\n\n" + markdown(results))
+    print(markdown(results))
+    print(f"{minutes:.1f} min; wrote {out / 'results.md'} and {out / 'results.json'}")
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
