@@ -7,9 +7,9 @@ For each fuel preset: KBSF (recipes/kbsf.py), shared PPO (recipes/ppo.py), DD-MA
 (recipes/ddmarl.py) and the ensemble over the first two (recipes/ensemble.py); then every
 method, the baseline and local search on the test scenarios (``torchrl-atc evaluate``).
 Writes logs/paper/: results.md (with the paper's gains beside ours, the command and the time
-it took), results.json, test_rewards.png, action_distribution.png, and rollouts.mcap (the
-ensemble's test days; open it in Foxglove, Map panel on /traffic/0, or run
-``torchrl-atc logs inspect`` / ``logs plot`` on it).
+it took), results.json, test_rewards.png, action_distribution.png, training_curves.png (read
+from the training logs), and rollouts.mcap (the ensemble's test days; open it in Foxglove,
+Map panel on /traffic/0, or run ``torchrl-atc logs inspect`` / ``logs plot`` on it).
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def main(argv=None) -> dict:
     minutes = (time.perf_counter() - start) / 60
     command = "python recipes/paper.py" + (" --quick" if args.quick else "")
     results["command"], results["minutes"], results["source"] = command, minutes, source
-    written = write(results, out, PAPER_GAINS)
+    written = write(results, out, PAPER_GAINS, checkpoints=out)
     md = out / "results.md"
     md.write_text(f"`{command}` on {source}: {minutes:.1f} min.\n\n" + md.read_text())
     print(markdown(results, PAPER_GAINS))

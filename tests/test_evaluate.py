@@ -26,6 +26,6 @@ def test_evaluate_scores_every_method_and_writes_table_json_figures(trained, tmp
         assert abs(row["conflict_only_reward_per_aircraft"] + row["losses_of_separation"] / 1668) < 1e-9
     md = (out / "results.md").read_text()
     assert "| medium | ensemble |" in md and md in capsys.readouterr().out
-    for png in ("test_rewards.png", "action_distribution.png"):
+    for png in ("test_rewards.png", "action_distribution.png", "training_curves.png"):  # the last from the logs
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
     assert sum(len(v) for v in read_steps(log).values()) > 600  # the ensemble's two days

@@ -73,6 +73,33 @@ def test_quick_ppo_beats_random_on_validation(quick_run, random_reward):
     assert json.loads((out / "medium" / "summary.json").read_text())["frames"] >= ppo.QUICK["frames"]
 
 
+def test_day_returns_add_up_whole_days_per_row():
+    from tensordict import TensorDict
+
+    from torchrl_atc.training.ppo import DayReturns
+
+    reward = torch.tensor([[[2.0, 9.0], [1.0, 1.0], [3.0, 0.0]], [[1.0, 1.0], [4.0, 4.0], [5.0, 5.0]]])  # [2, 3, S=2]
+    mask = torch.tensor([[[True, False], [True, True], [True, False]], [[True, True]] * 3])
+    done = torch.tensor([[False, True, False], [False, False, True]])
+    batch = TensorDict({"aircraft": {"mask": mask},
+                        "next": {"aircraft": {"reward": reward.unsqueeze(-1) * 0.01}, "done": done.unsqueeze(-1)}},
+                       batch_size=[2, 3])
+    days = DayReturns(rows=2, n_flights=4, reward_scale=0.01)
+    # row 0: (2 + 1 + 1) / 4 ends at t=1, then 3 carries over; row 1: (2 + 8 + 10) / 4 ends at t=2
+    assert days.update(batch) == pytest.approx([1.0, 5.0])
+    assert days.running.tolist() == pytest.approx([3.0, 0.0])
+    assert days.update(batch) == pytest.approx([(3 + 4) / 4, 5.0])
+
+
+def test_training_logs_the_reward_of_each_training_day(quick_run):
+    _, out, _ = quick_run
+    steps, values = torch.tensor([[float(x) for x in line.split(",")]
+                                  for line in (out / "medium" / "ppo" / "scalars" / "day_reward_per_aircraft.csv")
+                                  .read_text().split()]).T
+    assert len(values) >= 8  # 4,800 steps over 4 rows: several whole days each
+    assert (steps.diff() >= 0).all() and ((values < -300) & (values > -1000)).all()  # baseline days: about -650
+
+
 def test_quick_ddmarl_beats_random_on_validation(tmp_path, random_reward):
     summary = load_recipe("ddmarl").main(["--quick", "--out", str(tmp_path)])
     assert summary["method"] == "ddmarl"

@@ -38,7 +38,7 @@ def _evaluate(args) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-    written = write(results, args.out)
+    written = write(results, args.out, checkpoints=args.checkpoints)
     print(json.dumps(results, indent=2) if args.json else markdown(results))
     print("wrote " + ", ".join(str(p) for p in written))
     return 0

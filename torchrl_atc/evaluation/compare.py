@@ -147,6 +147,7 @@ def figures(results: dict, out: Path) -> list[Path]:
     ax.legend(fontsize=8)
     path = out / "test_rewards.png"
     fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
     written.append(path)
     fig, axes = plt.subplots(1, len(presets), figsize=(4 * len(presets), 3.5), squeeze=False)
     for ax, preset in zip(axes[0], presets):
@@ -160,14 +161,68 @@ def figures(results: dict, out: Path) -> list[Path]:
     axes[0][0].legend(fontsize=8)
     path = out / "action_distribution.png"
     fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
     written.append(path)
     return written
 
 
-def write(results: dict, out: str | Path, paper: dict | None = None) -> list[Path]:
-    """results.json, results.md and the figures into ``out``."""
+DEEP_METHODS = ("ppo", "ddmarl", "ensemble")
+
+
+def training_curves(checkpoints: str | Path, presets: list[str], out: Path, window: int = 10) -> Path | None:
+    """``training_curves.png`` from the training logs under ``checkpoints`` (laid out as
+    the recipes write them), one column per preset: the deep methods' reward per aircraft of
+    each training day (TorchRL's CSV logs, moving average over ``window`` days) against
+    environment steps, and KBSF's validation reward per aircraft against the kernel width
+    (``kbsf/<preset>/grid.json``). None if no log is there."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    checkpoints = Path(checkpoints)
+    fig, axes = plt.subplots(2, len(presets), figsize=(4.5 * len(presets), 6.5), squeeze=False)
+    found = False
+    for column, preset in enumerate(presets):
+        top, bottom = axes[0][column], axes[1][column]
+        for method in DEEP_METHODS:
+            csv = checkpoints / method / preset / method / "scalars" / "day_reward_per_aircraft.csv"
+            if not csv.exists():
+                continue
+            steps, reward = np.loadtxt(csv, delimiter=",", ndmin=2).T
+            smooth = np.convolve(reward, np.ones(window) / window, mode="valid") if len(reward) >= window else reward
+            top.plot(steps[len(steps) - len(smooth):], smooth, label=method)
+            found = True
+        top.set_title(f"{preset} fuel: training")
+        top.set_xlabel("environment steps")
+        top.set_ylabel("reward per aircraft (training days)")
+        grid = checkpoints / "kbsf" / preset / "grid.json"
+        if grid.exists():
+            points = json.loads(grid.read_text())
+            bottom.semilogx([g["width"] for g in points], [g["validation_reward_per_aircraft"] for g in points], "o-")
+            found = True
+        bottom.set_title(f"{preset} fuel: KBSF width search")
+        bottom.set_xlabel("kernel width (standardised units)")
+        bottom.set_ylabel("validation reward per aircraft")
+    if not found:
+        plt.close(fig)
+        return None
+    axes[0][0].legend(fontsize=8)
+    path = out / "training_curves.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write(results: dict, out: str | Path, paper: dict | None = None, checkpoints: str | Path | None = None) -> list[Path]:
+    """results.json, results.md and the figures into ``out`` (with the training curves
+    when ``checkpoints`` holds training logs)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(results, indent=2))
     (out / "results.md").write_text(markdown(results, paper))
-    return [out / "results.json", out / "results.md", *figures(results, out)]
+    written = [out / "results.json", out / "results.md", *figures(results, out)]
+    curves = training_curves(checkpoints, list(results["presets"]), out) if checkpoints is not None else None
+    return written + ([curves] if curves else [])

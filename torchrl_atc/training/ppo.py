@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
@@ -128,6 +129,7 @@ def train(cfg: PPOConfig, method: Method, resume: bool = False) -> dict:
     norms = _fit_norms(cfg, method)
     probe = make_env(cfg, method, "train", 1, cfg.seed, norms)
     models = method.make_models(probe)
+    n_flights = probe.base_env.layout["flights"]
     probe.close()
     loss, gae = ppo_loss(models.actor, models.critic, clip_epsilon=cfg.clip, entropy_coeff=cfg.entropy,
                          gamma=cfg.gamma, lmbda=cfg.lmbda)
@@ -161,6 +163,7 @@ def train(cfg: PPOConfig, method: Method, resume: bool = False) -> dict:
     buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
                           batch_size=cfg.minibatch)
     logger = _logger(cfg, method, out)
+    days = DayReturns(cfg.scenarios_per_env * cfg.workers, n_flights, cfg.reward_scale)
 
     iteration = start_iter
     timing = {"collect_seconds": 0.0, "update_seconds": 0.0, "aircraft_steps": 0}
@@ -196,6 +199,8 @@ def train(cfg: PPOConfig, method: Method, resume: bool = False) -> dict:
         timing["aircraft_steps"] += int(batch.get((A, "mask")).sum())
         for name, value in metrics.items():
             logger.log_scalar(name, value, step=frames_done)
+        for value in days.update(batch):
+            logger.log_scalar("day_reward_per_aircraft", value, step=frames_done)
         save_checkpoint(ckpt_path, {
             "actor": models.actor.state_dict(), "critic": models.critic.state_dict(), "optim": optim.state_dict(),
             "norms": [(n.loc.clone(), n.scale.clone()) for n in norms], "rng": torch.get_rng_state(),
@@ -211,6 +216,31 @@ def train(cfg: PPOConfig, method: Method, resume: bool = False) -> dict:
     print(json.dumps(summary["validation_reward_per_aircraft"], indent=2))
     print(f"checkpoint, logs and summary in {out}/")
     return summary
+
+
+class DayReturns:
+    """The reward per aircraft of each training day as it ends: the evaluation's figure
+    (a whole day's reward over the day's flights), on the training scenarios.
+
+    Per-batch means swing with the hour of the day that the batch covers; whole days do
+    not, so these make the learning curve. Rows are the collector's scenario rows, which
+    keep their order from batch to batch."""
+
+    def __init__(self, rows: int, n_flights: int, reward_scale: float):
+        self.running = torch.zeros(rows, dtype=torch.float64)
+        self.n_flights, self.reward_scale = n_flights, reward_scale
+
+    def update(self, batch: TensorDictBase) -> list[float]:
+        """Add a [rows, T] batch; the reward per aircraft of every day that ended in it."""
+        nxt = batch.get("next")
+        reward = (nxt.get((A, "reward")).squeeze(-1) * batch.get((A, "mask"))).sum(-1).double() / self.reward_scale
+        done = nxt.get("done").reshape(reward.shape)
+        ended = []
+        for t in range(reward.shape[1]):
+            self.running += reward[:, t]
+            ended += (self.running[done[:, t]] / self.n_flights).tolist()
+            self.running[done[:, t]] = 0.0
+        return ended
 
 
 def validate(cfg: PPOConfig, method: Method, models: Models, norms) -> dict:
