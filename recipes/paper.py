@@ -2,6 +2,7 @@
 
     python recipes/paper.py              # every fuel preset, the full budgets (≤ 3 h on 2 cores)
     python recipes/paper.py --quick      # the README's main command: a few minutes, medium fuel
+    python recipes/paper.py --ppo-frames 80000 --presets medium   # a bigger PPO budget, one preset
 
 For each fuel preset: KBSF (recipes/kbsf.py), shared PPO (recipes/ppo.py), DD-MARL
 (recipes/ddmarl.py) and the ensemble over the first two (recipes/ensemble.py); then every
@@ -52,8 +53,14 @@ def main(argv=None) -> dict:
     p.add_argument("--quick", action="store_true", help="medium fuel, quick budgets, 4 test scenarios")
     p.add_argument("--out", default="logs/paper")
     p.add_argument("--data-dir", default=None)
+    p.add_argument("--presets", default=None, help="comma-separated fuel presets (default: the plan's)")
+    p.add_argument("--ppo-frames", type=int, default=None, help="environment steps of each PPO method")
     args = p.parse_args(argv)
-    plan = QUICK if args.quick else FULL
+    plan = dict(QUICK if args.quick else FULL)
+    if args.presets:
+        plan["presets"] = args.presets.split(",")
+    if args.ppo_frames:
+        plan["ppo"] = [*plan["ppo"], "--frames", str(args.ppo_frames)]
     start = time.perf_counter()
     source = ensure_default_source(args.data_dir)
     print(f"traffic: {source}")
@@ -70,7 +77,7 @@ def main(argv=None) -> dict:
                                                  "presets": plan["presets"]}) as recorder:
         results = evaluate(list(METHODS), plan["presets"], "test", plan["episodes"], out, source, 0, recorder)
     minutes = (time.perf_counter() - start) / 60
-    command = "python recipes/paper.py" + (" --quick" if args.quick else "")
+    command = " ".join(["python recipes/paper.py", *(argv if argv is not None else sys.argv[1:])])
     results["command"], results["minutes"], results["source"] = command, minutes, source
     written = write(results, out, PAPER_GAINS, checkpoints=out)
     md = out / "results.md"

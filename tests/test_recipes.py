@@ -7,6 +7,8 @@ import torch
 
 from conftest import load_recipe
 from torchrl_atc.modules.kbsf import KBSFPolicy
+from torchrl_atc.record import read_steps
+
 
 def test_kbsf_recipe_quick(tmp_path):
     kbsf = load_recipe("kbsf")
@@ -40,3 +42,18 @@ def test_ablations_recipe_quick(tmp_path):
     md = (tmp_path / "results.md").read_text()
     assert "### low, band ± 40 m/s" in md and json.loads((tmp_path / "results.json").read_text())["questions"] == {
         "band": ["low", "low, band ± 40 m/s"]}
+
+
+def test_paper_recipe_quick_is_the_readme_main_command(tmp_path, capsys):
+    paper = load_recipe("paper")
+    results = paper.main(["--quick", "--out", str(tmp_path)])
+    table = results["presets"]["medium"]
+    assert list(table) == ["baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble"]
+    md = (tmp_path / "results.md").read_text()
+    assert md.startswith("`python recipes/paper.py --quick") and "| medium | ensemble |" in md
+    assert "+12.1 %" in md  # the paper's ensemble gain sits beside ours
+    for png in ("test_rewards.png", "action_distribution.png", "training_curves.png"):
+        assert (tmp_path / png).read_bytes()[:4] == b"\x89PNG"
+    steps = read_steps(tmp_path / "rollouts.mcap")
+    assert len(steps) == paper.QUICK["episodes"]
+    assert "logs inspect" in capsys.readouterr().out  # it says how to open the log
