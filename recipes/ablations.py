@@ -12,8 +12,9 @@ validation scenarios pick (as recipes/kbsf.py does).
 
 - ``width``: is KBSF at the width the validation picks (10) only "always speed up"? Every
   width's test score and action mix next to the constant policies, medium and low fuel.
-- ``fuel``: is "high" (−0.02 per (m/s)²) too cheap to keep a far-sighted policy near the
-  schedule? The same methods with the fuel weight doubled and quadrupled.
+- ``fuel``: was our first "high" (−0.02 per (m/s)²) too cheap to keep a far-sighted policy
+  near the schedule? The same methods with that weight, doubled (today's "high") and
+  quadrupled.
 - ``band``: does the speed band (schedule ± 20 m/s) cap what low fuel lets a policy win
   back? The same methods with ± 40 m/s.
 

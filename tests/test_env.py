@@ -240,10 +240,10 @@ def test_reward_weights_of_ones_own_cross_the_bridge():
         env.close()
         return torch.stack(terms).sum(0)
 
-    high = fuel_and_rest("high", "inproc")
-    dear = fuel_and_rest({"fuel_per_mps2": -0.04}, "spawn")
-    assert high[3] < 0
-    assert dear[3].item() == pytest.approx(2 * high[3].item(), rel=1e-5)  # high's fuel weight is −0.02
-    assert torch.allclose(dear[:3], high[:3])
+    medium = fuel_and_rest("medium", "inproc")
+    dear = fuel_and_rest({"fuel_per_mps2": -0.03}, "spawn")
+    assert medium[3] < 0
+    assert dear[3].item() == pytest.approx(3 * medium[3].item(), rel=1e-5)  # medium's fuel weight is −0.01
+    assert torch.allclose(dear[:3], medium[:3])
     with pytest.raises(RemoteError, match="unknown reward weights \\['fuel'\\]"):
         make_env(reward={"fuel": -0.04}, backend="spawn")

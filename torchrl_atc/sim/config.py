@@ -36,10 +36,14 @@ class RewardWeights:
     congestion: float = -100.0
     delay_per_km: float = -1.0
     # Choice: the paper shows F only as a figure. The weights of the presets are calibrated
-    # on the one method that learns nothing: the myopic local search gains 6.3 / 7.8 / 11.6 %
-    # over the baseline with high / medium / low (4 test scenarios of the ELSA day),
-    # against the paper's 5.5 / 8.9 / 10.1 %. In "medium" a sustained +10 m/s costs 1 per
-    # step and gains 2.4 km of lateness per step, cumulatively.
+    # on the one method that learns nothing, the myopic local search, which gains 5.5 / 8.5 /
+    # 12.1 % over the baseline with high / medium / low (the 30 test scenarios of the ELSA
+    # day), against the paper's 5.5 / 8.9 / 10.1 %; and on the paper's remark that in "high"
+    # the baseline is close to optimal for learned policies. A first "high" of −0.02 gave
+    # local search 5.8 %, but there flying "speed up" every step gained 7.1 %, so every
+    # far-sighted method learned to hurry (recipes/ablations.py, question "fuel"); at −0.04
+    # "speed up" gains only 1.0 %. In "medium" a sustained +10 m/s costs 1 per step and gains
+    # 2.4 km of lateness per step, cumulatively.
     fuel_per_mps2: float = -0.01
     fuel_centre: str = "schedule"
     """Where F is centred. "schedule": the scheduled speed of the stretch flown (flying the
@@ -55,7 +59,7 @@ class RewardWeights:
 
 
 REWARD_PRESETS: dict[str, RewardWeights] = {
-    "high": RewardWeights(fuel_per_mps2=-0.02),
+    "high": RewardWeights(fuel_per_mps2=-0.04),
     "medium": RewardWeights(fuel_per_mps2=-0.01),
     "low": RewardWeights(fuel_per_mps2=-0.002),
     # Brittain & Wei (2019) reward only losses of separation (−1 each); their
