@@ -192,10 +192,10 @@ def training_curves(checkpoints: str | Path, presets: list[str], out: Path, wind
                 continue
             steps, reward = np.loadtxt(csv, delimiter=",", ndmin=2).T
             smooth = np.convolve(reward, np.ones(window) / window, mode="valid") if len(reward) >= window else reward
-            top.plot(steps[len(steps) - len(smooth):], smooth, label=method)
+            top.plot(steps[len(steps) - len(smooth):] / 1000, smooth, label=method)
             found = True
         top.set_title(f"{preset} fuel: training")
-        top.set_xlabel("environment steps")
+        top.set_xlabel("environment steps (thousands)")
         top.set_ylabel("reward per aircraft (training days)")
         grid = checkpoints / "kbsf" / preset / "grid.json"
         if grid.exists():
