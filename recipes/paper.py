@@ -74,7 +74,7 @@ def main(argv=None) -> dict:
                                "--kbsf", str(out / "kbsf" / preset / "kbsf.pt"),
                                "--deep", str(out / "ppo" / preset / "checkpoint.pt")])
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
-                                                 "presets": plan["presets"]}) as recorder:
+                                                 "seed": 0, "plan": plan}) as recorder:
         results = evaluate(list(METHODS), plan["presets"], "test", plan["episodes"], out, source, 0, recorder)
     minutes = (time.perf_counter() - start) / 60
     command = " ".join(["python recipes/paper.py", *(argv if argv is not None else sys.argv[1:])])

@@ -8,6 +8,7 @@ import time
 
 import pytest
 import torch
+import torchrl
 
 from torchrl_atc.cli.logs_cmd import summarise
 from torchrl_atc.cli.main import main as cli
@@ -32,6 +33,7 @@ def test_a_recorded_rollout_reads_back(recorded):
     path, scores = recorded
     metadata, messages = read_records(path)
     assert metadata["policy"] == "local_search" and metadata["seed"] == 0
+    assert metadata["versions"]["torchrl"] == torchrl.__version__
     assert {m[1] for m in messages} == {"torchrl_atc.Step", "foxglove.GeoJSON"}
     steps = read_steps(path)
     assert sorted(steps) == scores.scenario.tolist()

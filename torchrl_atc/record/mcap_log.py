@@ -78,7 +78,8 @@ class RolloutRecorder:
 
     Args:
         path: the file to write (its folder is created).
-        metadata: run information (config, source, seed, policy...), stored as strings.
+        metadata: run information (config, source, seed, policy...), stored as strings; the
+            versions of the packages that made the run are added as ``versions``.
         chunk_size: bytes per compressed chunk; each finished chunk is on disk.
     """
 
@@ -88,6 +89,7 @@ class RolloutRecorder:
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="torchrl-atc")
+        metadata = {**metadata, "versions": _versions()}
         self._writer.add_metadata("run", {k: v if isinstance(v, str) else json.dumps(v, default=str) for k, v in metadata.items()})
         self._step_schema = self._writer.register_schema("torchrl_atc.Step", "jsonschema", json.dumps(STEP_SCHEMA).encode())
         self._geo_schema = self._writer.register_schema("foxglove.GeoJSON", "jsonschema", json.dumps(GEOJSON_SCHEMA).encode())
@@ -215,6 +217,19 @@ def read_steps(path: str | Path) -> dict[int, list[TensorDict]]:
             "done": torch.tensor(step["done"], dtype=torch.bool),
             "time_s": torch.full((n,), step["time_s"], dtype=torch.float64),
         }, batch_size=[n]))
+    return out
+
+
+def _versions() -> dict[str, str]:
+    """Versions of the packages a rollout depends on."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for package in ("torchrl-atc", "torch", "torchrl", "tensordict", "numpy", "pynng", "mcap"):
+        try:
+            out[package] = version(package)
+        except PackageNotFoundError:
+            out[package] = "not installed"
     return out
 
 
