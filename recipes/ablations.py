@@ -34,7 +34,7 @@ from pathlib import Path
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
-from torchrl_atc.evaluation.compare import score
+from torchrl_atc.evaluation.compare import add_gains, score
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_random_transitions
 from torchrl_atc.sim import SimConfig
@@ -100,9 +100,7 @@ def run_setting(setting: Setting, budget: Budget, source: str, seed: int = 0) ->
         rows[f"kbsf width {width:g}"] = fly(policy, "test", budget.test_scenarios)
     picked = max(budget.widths, key=lambda w: (validation[w], -w))  # a tie keeps the narrower kernel
     rows[f"kbsf width {picked:g}"]["picked_on_validation"] = True
-    base = rows["baseline"]["reward_per_aircraft"]
-    for row in rows.values():
-        row["gain_over_baseline_percent"] = 100 * (row["reward_per_aircraft"] - base) / abs(base)
+    add_gains(rows)
     return {"reward": setting.reward_arg, "options": dict(setting.options), "methods": rows,
             "kbsf_validation_reward_per_aircraft": {f"{w:g}": v for w, v in validation.items()}}
 

@@ -418,7 +418,7 @@ def test_actions_that_are_not_whole_numbers_are_refused_not_truncated():
     out = service.reset()
     while not out["mask"].any():  # until the first aircraft is airborne
         out = service.step(keep)
-    with pytest.raises(ValueError, match="integers 0, 1 or 2, got dtype float32"):
+    with pytest.raises(ValueError, match="actions must be integers 0, 1 or 2, got dtype float32"):
         service.step(np.full((1, service.n_slots), 1.7, dtype=np.float32))
     with pytest.raises(ValueError, match="0 \\(slow down\\), 1 \\(keep\\) or 2"):
         service.step(np.full((1, service.n_slots), 3, dtype=np.int8))

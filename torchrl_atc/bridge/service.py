@@ -136,11 +136,9 @@ class SimService:
         action = np.asarray(action)
         if action.shape != (self.config.batch, self.n_slots):
             raise ValueError(f"action must have shape {(self.config.batch, self.n_slots)}, got {action.shape}")
-        if action.dtype.kind not in "iu":  # a float 1.7 would be truncated to "keep" unseen
-            raise ValueError(f"action must hold integers 0, 1 or 2, got dtype {action.dtype}")
         obs = self._result.observation
         agent_slots = self.slot_map.slot_of[obs.ids]
-        result = self.sim.step(action[obs.scenario, agent_slots].astype(np.int64))
+        result = self.sim.step(action[obs.scenario, agent_slots])
         tr = result.transition
         scenario, slots = tr.ids // self.sim.n_flights, self.slot_map.slot_of[tr.ids]
         out = self._pack(result, leaving=tr.ids[tr.left])

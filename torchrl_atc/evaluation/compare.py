@@ -91,11 +91,16 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
             env.close()
             table[method] = score(days, n_flights, REWARD_PRESETS[preset].congestion)
         if "baseline" in table:
-            base_value = table["baseline"]["reward_per_aircraft"]
-            for row in table.values():
-                row["gain_over_baseline_percent"] = 100 * (row["reward_per_aircraft"] - base_value) / abs(base_value)
+            add_gains(table)
         results["presets"][preset] = table
     return results
+
+
+def add_gains(table: dict) -> None:
+    """Each row's gain over the ``"baseline"`` row in percent, as the paper reports it."""
+    base = table["baseline"]["reward_per_aircraft"]
+    for row in table.values():
+        row["gain_over_baseline_percent"] = 100 * (row["reward_per_aircraft"] - base) / abs(base)
 
 
 def markdown(results: dict, paper: dict | None = None) -> str:

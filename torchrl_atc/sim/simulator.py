@@ -272,6 +272,8 @@ class Simulator:
     def _offsets_after(self, actions: np.ndarray, agents: np.ndarray) -> np.ndarray:
         if actions.shape != agents.shape:
             raise ValueError(f"expected {agents.shape[0]} actions (one per agent), got shape {actions.shape}")
+        if actions.dtype.kind not in "iu":  # a float 1.7 would be truncated to "keep" unseen
+            raise ValueError(f"actions must be integers 0, 1 or 2, got dtype {actions.dtype}")
         if actions.size and (actions.min() < 0 or actions.max() > 2):
             raise ValueError("actions must be 0 (slow down), 1 (keep) or 2 (speed up)")
         cfg = self.config
