@@ -23,22 +23,21 @@ Writes logs/ablations/results.json and results.md (one table per setting).
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
 
+from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.envs import ATCEnv
-from torchrl_atc.evaluation import fly_days
-from torchrl_atc.evaluation.compare import add_gains, score
+from torchrl_atc.evaluation import add_gains, fly_days, score
+from torchrl_atc.evaluation.report import table
+from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_random_transitions
-from torchrl_atc.sim import SimConfig
-from torchrl_atc.sim.config import SLOW_DOWN, SPEED_UP
 
 
 @dataclass(frozen=True)
@@ -76,12 +75,11 @@ QUICK = Budget(samples=40_000, states=150, widths=[1.0, 10.0], validation_scenar
 
 def run_setting(setting: Setting, budget: Budget, source: str, seed: int = 0) -> dict:
     """Every method's test figures under ``setting`` (and KBSF's validation scores)."""
-    congestion = SimConfig().with_reward(setting.reward_arg).reward.congestion
     env_kw = dict(reward=setting.reward_arg, sim_options=dict(setting.options), backend="inproc", seed=seed)
 
     def fly(policy, split: str, n: int, lookahead: bool = False) -> dict:
         env = ATCEnv(source, split=split, scenarios=list(range(n)), num_scenarios=n, lookahead=lookahead, **env_kw)
-        row = score(fly_days(env, policy, seed=seed), env.layout["flights"], congestion)
+        row = score(fly_days(env, policy, seed=seed), env.layout["flights"])
         env.close()
         return row
 
@@ -112,49 +110,42 @@ def markdown(results: dict) -> str:
     for question, names in results["questions"].items():
         lines += [f"## {question}", ""]
         for name in names:
-            setting = results["settings"][name]
-            lines += [f"### {name}", "",
-                      "| method | reward / aircraft | gain over baseline | slow / keep / speed up | mean lateness (min) | LoS aircraft-steps |",
-                      "|---|---|---|---|---|---|"]
-            for method, row in setting["methods"].items():
-                a = row["actions"]
-                star = " ★" if row.get("picked_on_validation") else ""
-                lines.append(f"| {method}{star} | {row['reward_per_aircraft']:.1f} ± {row['stderr']:.1f} | "
-                             f"{row['gain_over_baseline_percent']:+.1f} % | "
-                             f"{a['slow_down']:.2f} / {a['keep']:.2f} / {a['speed_up']:.2f} | "
-                             f"{row['mean_lateness_min']:.1f} | {row['losses_of_separation']:.0f} |")
-            lines.append("")
+            rows = {f"{method}{' ★' if row.get('picked_on_validation') else ''}": row
+                    for method, row in results["settings"][name]["methods"].items()}
+            lines += [f"### {name}", "", *table(rows, {}), ""]
     return "\n".join(lines)
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--only", default=",".join(QUESTIONS), help=f"comma-separated questions of {list(QUESTIONS)}")
-    p.add_argument("--quick", action="store_true", help="small budgets and 4 test scenarios")
-    p.add_argument("--source", default=None)
-    p.add_argument("--data-dir", default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="logs/ablations")
-    args = p.parse_args(argv)
-    questions = args.only.split(",")
-    unknown = set(questions) - set(QUESTIONS)
+@dataclass
+class Config:
+    """Which questions to ask, on what."""
+
+    only: list[str] = option(list(QUESTIONS), f"questions to answer, comma-separated, of {', '.join(QUESTIONS)}")
+    quick: bool = option(False, "small budgets and 4 test scenarios")
+    source: str | None = option(None, "traffic (default: the README's default day)")
+    data_dir: str | None = option(None, "the data directory (default: $TORCHRL_ATC_DATA or the user cache)")
+    seed: int = option(0, "seed of everything random")
+    out: str = option("logs/ablations", "where results.json and results.md go")
+
+
+def run(cfg: Config, command: str) -> dict:
+    unknown = set(cfg.only) - set(QUESTIONS)
     if unknown:
-        p.error(f"unknown questions {sorted(unknown)}; choose from {list(QUESTIONS)}")
-    budget = QUICK if args.quick else Budget()
-    source = args.source or ensure_default_source(args.data_dir)
+        raise ValueError(f"unknown questions {sorted(unknown)}; choose from {list(QUESTIONS)}")
+    budget = QUICK if cfg.quick else Budget()
+    source = cfg.source or ensure_default_source(cfg.data_dir)
     start = time.perf_counter()
     settings = {}
-    for question in questions:
+    for question in cfg.only:
         for setting in QUESTIONS[question]:
             if setting.name not in settings:  # a setting shared by two questions runs once
                 print(f"{question}: {setting.name}", flush=True)
-                settings[setting.name] = run_setting(setting, budget, source, args.seed)
+                settings[setting.name] = run_setting(setting, budget, source, cfg.seed)
     minutes = (time.perf_counter() - start) / 60
-    command = "python recipes/ablations.py" + " ".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
-    results = {"command": command, "minutes": minutes, "source": source, "seed": args.seed,
-               "test_scenarios": budget.test_scenarios, "budget": budget.__dict__,
-               "questions": {q: [s.name for s in QUESTIONS[q]] for q in questions}, "settings": settings}
-    out = Path(args.out)
+    results = {"command": command, "minutes": minutes, "source": source, "seed": cfg.seed,
+               "test_scenarios": budget.test_scenarios, "budget": asdict(budget),
+               "questions": {q: [s.name for s in QUESTIONS[q]] for q in cfg.only}, "settings": settings}
+    out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(results, indent=2))
     (out / "results.md").write_text(f"`{command}`: {minutes:.1f} min.\n\n" + markdown(results))
@@ -163,5 +154,10 @@ def main(argv=None) -> dict:
     return results
 
 
+def main(argv: list[str] | None = None) -> dict:
+    argv = sys.argv[1:] if argv is None else argv
+    return run(parse(Config, argv, __doc__), "python recipes/ablations.py" + "".join(f" {a}" for a in argv))
+
+
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()

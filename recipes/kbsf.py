@@ -11,71 +11,55 @@
 4. Keep the best width; save the policy (tensors only) and every candidate's score.
 5. Compare it with the scheduled baseline and local search on the validation scenarios.
 
-Outputs go to logs/kbsf/<reward>/: kbsf.pt, grid.json, summary.json, and TorchRL CSV logs.
+Outputs go to <runs>/kbsf/<reward>/: kbsf.pt, grid.json, summary.json, and the logger's files.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from functools import partial
-from pathlib import Path
 
 import torch
-from torchrl.record.loggers import CSVLogger
 from tqdm import tqdm
 
+from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.modules.reference import LocalSearch, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_random_transitions, width_grid
+from torchrl_atc.training import checkpoint
+from torchrl_atc.training.checkpoint import RunDir
 
 
 @dataclass
 class Config:
-    source: str | None = None  # elsa when its file is in the data dir, else so6:italy
-    reward: str = "medium"
-    samples: int = 600_000
-    states: int = 1000
-    widths: list[float] = field(default_factory=lambda: width_grid().tolist())
-    validation_scenarios: int = 4
-    collect_scenarios: int = 16  # scenarios stepped at once while collecting
-    seed: int = 0
-    out: str = "logs/kbsf"
+    """KBSF settings; the paper's budget by default."""
+
+    source: str | None = option(None, "traffic: elsa, so6, so6:REGION or a file "
+                                      "(default: elsa when its file is in the data dir, else so6:italy)")
+    reward: str = option("medium", "reward preset: high, medium, low or conflict_only")
+    runs: str = option("logs", "folder of the runs: this one goes to <runs>/kbsf/<reward>/")
+    samples: int = option(600_000, "random-policy transitions to fit on (the paper's)")
+    states: int = option(1000, "representative states, by k-means (the paper's)")
+    widths: list[float] = option(width_grid().tolist(), "kernel widths to search, in standardised units "
+                                                        "(the paper's grid from 0.001 to 1000)")
+    validation_scenarios: int = option(4, "validation scenarios that score each width")
+    collect_scenarios: int = option(16, "scenarios stepped at once while collecting")
+    seed: int = option(0, "seed of everything random")
+    logger: str = option("csv", "TorchRL logger: csv, tensorboard, wandb or mlflow")
 
 
 QUICK = dict(samples=40_000, states=150, widths=[1.0, 3.0, 10.0], validation_scenarios=2, collect_scenarios=8)
+"""The budget of ``--quick``: about a minute."""
 
 
-def parse_args(argv=None) -> Config:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    defaults = Config()
-    p.add_argument("--source", default=defaults.source)
-    p.add_argument("--reward", default=defaults.reward, help="high, medium, low or conflict_only")
-    p.add_argument("--samples", type=int, default=None)
-    p.add_argument("--states", type=int, default=None)
-    p.add_argument("--widths", default=None, help="comma-separated kernel widths (standardised units)")
-    p.add_argument("--validation-scenarios", type=int, default=None)
-    p.add_argument("--seed", type=int, default=defaults.seed)
-    p.add_argument("--out", default=defaults.out)
-    p.add_argument("--quick", action="store_true", help="a small budget that runs in about a minute")
-    args = p.parse_args(argv)
-    cfg = Config(source=args.source, reward=args.reward, seed=args.seed, out=args.out, **(QUICK if args.quick else {}))
-    for name in ("samples", "states", "validation_scenarios"):
-        if getattr(args, name) is not None:
-            setattr(cfg, name, getattr(args, name))
-    if args.widths:
-        cfg.widths = [float(w) for w in args.widths.split(",")]
-    return cfg
-
-
-def main(argv=None) -> dict:
-    cfg = parse_args(argv)
-    out = Path(cfg.out) / cfg.reward
-    out.mkdir(parents=True, exist_ok=True)
-    logger = CSVLogger(exp_name="kbsf", log_dir=str(out))
+def fit(cfg: Config) -> dict:
+    """Collect, fit every width, keep the best on validation; returns the summary."""
+    run = RunDir(cfg.runs, "kbsf", cfg.reward).create()
+    logger = run.logger(cfg.logger)
     torch.manual_seed(cfg.seed)
 
     # 1. random-policy transitions on training scenarios
@@ -94,28 +78,28 @@ def main(argv=None) -> dict:
                         num_scenarios=cfg.validation_scenarios, reward=cfg.reward, backend="inproc", lookahead=True)
     n_flights = validation.layout["flights"]
 
-    def score(policy) -> float:
+    def validation_reward(policy) -> float:
         return fly_days(validation, policy, seed=cfg.seed).per_aircraft(n_flights).mean().item()
 
     grid = []
     for i, width in enumerate(tqdm(cfg.widths, desc="kernel widths")):
-        fit = model.fit(width)
-        reward = score(fit.policy)
-        grid.append({"width": width, "validation_reward_per_aircraft": reward, "iterations": fit.iterations,
-                     "kernel_seconds": fit.kernel_seconds, "solve_seconds": fit.solve_seconds})
+        fitted = model.fit(width)
+        reward = validation_reward(fitted.policy)
+        grid.append({"width": width, "validation_reward_per_aircraft": reward, "iterations": fitted.iterations,
+                     "kernel_seconds": fitted.kernel_seconds, "solve_seconds": fitted.solve_seconds})
         logger.log_scalar("validation_reward_per_aircraft", reward, step=i)
         logger.log_scalar("width", width, step=i)
         tqdm.write(f"width {width:g}: {reward:.1f} per aircraft")
         if reward > max((g["validation_reward_per_aircraft"] for g in grid[:-1]), default=-float("inf")):
             # a tie keeps the narrower kernel (the more local policy)
-            best, best_policy = grid[-1], fit.policy
+            best, best_policy = grid[-1], fitted.policy
 
     # 4. save the best policy and every candidate's score
-    best_policy.save(out / "kbsf.pt")
-    (out / "grid.json").write_text(json.dumps(grid, indent=2))
+    checkpoint.save(best_policy.state_dict(), run.policy)
+    run.grid.write_text(json.dumps(grid, indent=2))
 
     # 5. against the paper's two simplest benchmarks on the same scenarios
-    baseline, local = score(ScheduledBaseline()), score(LocalSearch())
+    baseline, local = validation_reward(ScheduledBaseline()), validation_reward(LocalSearch())
     validation.close()
     summary = {
         "config": asdict(cfg),
@@ -131,11 +115,15 @@ def main(argv=None) -> dict:
         "collect_seconds": collect_s,
         "kmeans_seconds": model.kmeans_seconds,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    run.write_summary(summary)
     print(json.dumps(summary["validation_reward_per_aircraft"], indent=2))
-    print(f"best width {best['width']:g}; policy, grid and summary in {out}/")
+    print(f"best width {best['width']:g}; policy, grid and summary in {run.path}/")
     return summary
 
 
+def main(argv: list[str] | None = None) -> dict:
+    return fit(parse(Config, argv, __doc__, presets={"quick": (QUICK, "a budget that runs in about a minute")}))
+
+
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

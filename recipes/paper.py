@@ -4,90 +4,94 @@
     python recipes/paper.py --quick      # the README's main command: a few minutes, medium fuel
     python recipes/paper.py --ppo-frames 80000 --presets medium   # a bigger PPO budget, one preset
 
-For each fuel preset: KBSF (recipes/kbsf.py), shared PPO (recipes/ppo.py), DD-MARL
-(recipes/ddmarl.py) and the ensemble over the first two (recipes/ensemble.py); then every
-method, the baseline and local search on the test scenarios (``torchrl-atc evaluate``).
-Writes logs/paper/: results.md (with the paper's gains beside ours, the command and the time
-it took), results.json, test_rewards.png, action_distribution.png, training_curves.png (read
-from the training logs), and rollouts.mcap (the ensemble's test days; open it in Foxglove,
-Map panel on /traffic/0, or run ``torchrl-atc logs inspect`` / ``logs plot`` on it).
+For each fuel preset: KBSF (``recipes/kbsf.py``), then shared PPO, DD-MARL and the ensemble
+over the first two (``recipes/ppo.py --method ppo|ddmarl|ensemble``); then every method, the
+baseline and local search on the test scenarios (what ``torchrl-atc evaluate`` does). Writes
+<out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/), results.md (with the paper's gains beside
+ours, the command and the time it took), results.json, test_rewards.png,
+action_distribution.png, training_curves.png (read from the runs' logs), and rollouts.mcap
+(the ensemble's test days; open it in Foxglove, Map panel on /medium/traffic/0, or run
+``torchrl-atc logs inspect`` / ``logs plot`` on it).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import kbsf  # the sibling recipes (TorchRL's sota-implementations import theirs the same way)
+import ppo
+
+from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
-from torchrl_atc.evaluation.compare import METHODS, evaluate, markdown, write
+from torchrl_atc.evaluation.compare import evaluate
+from torchrl_atc.evaluation.registry import PAPER_METHODS
+from torchrl_atc.evaluation.report import markdown, write
 from torchrl_atc.record import RolloutRecorder
+from torchrl_atc.training.methods import PPO_METHODS
 
-HERE = Path(__file__).resolve().parent
-
-# gains over the baseline reported by Ghosh et al. (2020), in percent
 PAPER_GAINS = {
     "high": {"local_search": 5.5, "ppo": 3.6, "ensemble": 3.6, "ddmarl": 0.0},
     "medium": {"ddmarl": 6.2, "local_search": 8.9, "ppo": 7.0, "kbsf": 9.2, "ensemble": 12.1},
     "low": {"ddmarl": 10.3, "local_search": 10.1, "ppo": 11.3, "kbsf": 18.3, "ensemble": 18.8},
 }
-# extra arguments of the training recipes: none means each recipe's own full budget
-FULL = {"presets": ["high", "medium", "low"], "episodes": 30, "kbsf": [], "ppo": []}
-QUICK = {"presets": ["medium"], "episodes": 4, "kbsf": ["--quick"], "ppo": ["--quick"]}
+"""Gains over the baseline reported by Ghosh et al. (2020), in percent."""
 
 
-def load(name: str):
-    """A sibling recipe as a module."""
-    import importlib.util
+@dataclass
+class Config:
+    """The pipeline's settings: the full plan by default."""
 
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", HERE / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    presets: list[str] = option(["high", "medium", "low"], "fuel presets, comma-separated")
+    episodes: int = option(30, "test scenarios every method flies (the paper's 30)")
+    ppo_frames: int | None = option(None, "environment steps of each PPO-trained method (default: the recipe's)")
+    out: str = option("logs/paper", "where the runs, the table, the figures and the rollouts go")
+    data_dir: str | None = option(None, "the data directory (default: $TORCHRL_ATC_DATA or the user cache)")
+    seed: int = option(0, "seed of everything random")
+    quick: bool = option(False, "medium fuel, the recipes' quick budgets and 4 test scenarios (the README's main command)")
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="medium fuel, quick budgets, 4 test scenarios")
-    p.add_argument("--out", default="logs/paper")
-    p.add_argument("--data-dir", default=None)
-    p.add_argument("--presets", default=None, help="comma-separated fuel presets (default: the plan's)")
-    p.add_argument("--ppo-frames", type=int, default=None, help="environment steps of each PPO method")
-    args = p.parse_args(argv)
-    plan = dict(QUICK if args.quick else FULL)
-    if args.presets:
-        plan["presets"] = args.presets.split(",")
-    if args.ppo_frames:
-        plan["ppo"] = [*plan["ppo"], "--frames", str(args.ppo_frames)]
+QUICK = dict(presets=["medium"], episodes=4)
+"""What ``--quick`` changes here; each recipe's own ``QUICK`` sets its budget."""
+
+
+def run(cfg: Config, command: str) -> dict:
+    """Train every method of every preset, evaluate them all on the test scenarios, report."""
+    if cfg.quick:
+        cfg = replace(cfg, **QUICK)
     start = time.perf_counter()
-    source = ensure_default_source(args.data_dir)
+    source = ensure_default_source(cfg.data_dir)
     print(f"traffic: {source}")
-    out = Path(args.out)
-    for preset in plan["presets"]:
-        common = ["--reward", preset, "--source", source]
-        load("kbsf").main([*plan["kbsf"], *common, "--out", str(out / "kbsf")])
-        load("ppo").main([*plan["ppo"], *common, "--out", str(out / "ppo")])
-        load("ddmarl").main([*plan["ppo"], *common, "--out", str(out / "ddmarl")])
-        load("ensemble").main([*plan["ppo"], *common, "--out", str(out / "ensemble"),
-                               "--kbsf", str(out / "kbsf" / preset / "kbsf.pt"),
-                               "--deep", str(out / "ppo" / preset / "checkpoint.pt")])
+    out = Path(cfg.out)
+    for preset in cfg.presets:
+        common = dict(source=source, reward=preset, runs=str(out), seed=cfg.seed)
+        kbsf.fit(kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})))
+        budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
+        for method in PPO_METHODS:  # the ensemble last: it arbitrates between the KBSF and ppo runs
+            ppo.train(ppo.Config(method=method, **common, **budget))
+    plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
-                                                 "seed": 0, "plan": plan}) as recorder:
-        results = evaluate(list(METHODS), plan["presets"], "test", plan["episodes"], out, source, 0, recorder)
+                                                 "seed": cfg.seed, "plan": plan}) as recorder:
+        results = evaluate(list(PAPER_METHODS), cfg.presets, "test", cfg.episodes, out, source, cfg.seed,
+                           recorder, record="ensemble")
     minutes = (time.perf_counter() - start) / 60
-    command = " ".join(["python recipes/paper.py", *(argv if argv is not None else sys.argv[1:])])
     results["command"], results["minutes"], results["source"] = command, minutes, source
-    written = write(results, out, PAPER_GAINS, checkpoints=out)
+    written = write(results, out, PAPER_GAINS, runs=out)
     md = out / "results.md"
     md.write_text(f"`{command}` on {source}: {minutes:.1f} min.\n\n" + md.read_text())
     print(markdown(results, PAPER_GAINS))
     print(f"{minutes:.1f} min; wrote {', '.join(str(p) for p in written)} and {out / 'rollouts.mcap'}")
-    print(f"open {out / 'rollouts.mcap'} in Foxglove (Map panel, topic /traffic/0), or run "
+    print(f"open {out / 'rollouts.mcap'} in Foxglove (Map panel, topic /{cfg.presets[0]}/traffic/0), or run "
           f"`torchrl-atc logs inspect {out / 'rollouts.mcap'}` / `torchrl-atc logs plot ...`")
     return results
 
 
+def main(argv: list[str] | None = None) -> dict:
+    argv = sys.argv[1:] if argv is None else argv
+    return run(parse(Config, argv, __doc__), " ".join(["python recipes/paper.py", *argv]))
+
+
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()

@@ -1,25 +1,200 @@
-"""Shared PPO ("Deep MARL" in the paper) on a real day, trained with TorchRL's parts.
+"""PPO on a real day for the paper's three PPO-trained methods, with TorchRL's parts.
 
-    python recipes/ppo.py --quick                  # about a minute, for smoke tests
+    python recipes/ppo.py --quick                          # shared PPO ("deep MARL"), about a minute
+    python recipes/ppo.py --method ddmarl --reward conflict_only   # Brittain & Wei on their own reward
+    python recipes/ppo.py --method ensemble                # the arbitrator over KBSF and deep MARL
     python recipes/ppo.py --frames 200000 --workers 2 --reward low
-    python recipes/ppo.py --resume                 # go on from logs/ppo/<reward>/checkpoint.pt
+    python recipes/ppo.py --resume                         # go on from the run's checkpoint
 
-One policy and one critic shared by every aircraft (2×256, tanh) over the local features,
-the nearest neighbours and the two geohash grids, normalised by TorchRL's ObservationNorm
-with statistics over real aircraft. Every option is a field of
-:class:`torchrl_atc.training.ppo.PPOConfig`; the loop is :func:`torchrl_atc.training.ppo.train`.
-Outputs in logs/ppo/<reward>/: checkpoint.pt, TorchRL CSV logs, summary.json.
+- ``ppo``: one policy and one critic shared by every aircraft (2×256, tanh) over the local
+  features, the nearest neighbours and the two geohash grids;
+- ``ddmarl``: Brittain & Wei's shared PPO over the ownship and its nearest intruders
+  (``torchrl_atc/modules/ddmarl.py`` says which parts follow their paper);
+- ``ensemble``: the paper's Algorithm 2, a PPO arbitrator over the KBSF features choosing,
+  per aircraft and step, which frozen sub-policy acts (train ``recipes/kbsf.py`` and
+  ``ppo`` first); only its choice enters the PPO ratio.
+
+Observations are normalised by TorchRL's ObservationNorm with statistics over real aircraft;
+padded slots are masked out of every loss term. The loop below reads top to bottom like
+TorchRL's multi-agent PPO (``sota-implementations/multiagent/mappo_ippo.py``): environments,
+models, loss, collector, then per batch GAE, epochs of minibatches, logs and a checkpoint.
+Outputs in <runs>/<method>/<reward>/: checkpoint.pt, the logger's files, summary.json.
 """
 
+from __future__ import annotations
+
+import json
 import sys
+import time
+from dataclasses import asdict, dataclass
+from functools import partial
 
-from torchrl_atc.training.methods import deep_marl
-from torchrl_atc.training.ppo import QUICK, parse_config, train  # noqa: F401 (QUICK: the --quick budget)
+import torch
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm import tqdm
+
+from torchrl_atc.cli.options import option, parse
+from torchrl_atc.evaluation import add_gains, fly_days, score
+from torchrl_atc.keys import MASK
+from torchrl_atc.modules.ppo import normalise_advantage, ppo_loss
+from torchrl_atc.modules.reference import ScheduledBaseline
+from torchrl_atc.training import checkpoint, methods
+from torchrl_atc.training.checkpoint import RunDir
+from torchrl_atc.training.metrics import DayReturns, batch_metrics
 
 
-def main(argv=None) -> dict:
-    cfg, resume = parse_config(argv, default_out="logs/ppo")
-    return train(cfg, deep_marl(), resume)
+@dataclass
+class Config:
+    """Training settings; the paper's where it gives them (lr, clip, γ, minibatch)."""
+
+    method: str = option("ppo", "what to train: ppo (the paper's deep MARL), ddmarl (Brittain & Wei) or "
+                                "ensemble (the arbitrator over KBSF and ppo)", choices=methods.PPO_METHODS)
+    source: str | None = option(None, "traffic: elsa, so6, so6:REGION or a file "
+                                      "(default: elsa when its file is in the data dir, else so6:italy)")
+    reward: str = option("medium", "reward preset: high, medium, low or conflict_only")
+    runs: str = option("logs", "folder of the runs: this one goes to <runs>/<method>/<reward>/")
+    kbsf: str | None = option(None, "ensemble: the KBSF policy (default: <runs>/kbsf/<reward>/kbsf.pt)")
+    deep: str | None = option(None, "ensemble: the deep MARL checkpoint (default: <runs>/ppo/<reward>/checkpoint.pt)")
+    scenarios_per_env: int = option(4, "scenarios each environment steps at once")
+    workers: int = option(1, "collector processes, each with its own simulator server")
+    steps_per_batch: int = option(60, "environment steps per scenario per iteration")
+    frames: int = option(40_000, "environment steps (scenario-steps) to train on")
+    epochs: int = option(4, "passes over each batch")
+    minibatch: int = option(128, "environment steps per minibatch (each holds every slot)")
+    lr: float = option(5e-4, "Adam learning rate (the paper's)")
+    clip: float = option(0.3, "PPO clip ε (the paper's)")
+    gamma: float = option(0.99, "discount (the paper's)")
+    lmbda: float = option(0.95, "GAE λ (a choice: the usual value)")
+    entropy: float = option(0.01, "entropy bonus coefficient")
+    reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)")
+    validation_scenarios: int = option(4, "validation scenarios flown after training")
+    seed: int = option(0, "seed of everything random")
+    logger: str = option("csv", "TorchRL logger: csv, tensorboard, wandb or mlflow")
+    resume: bool = option(False, "continue from the run's checkpoint")
+
+
+QUICK = dict(frames=4_800, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
+"""The budget of ``--quick``: about a minute."""
+
+
+def train(cfg: Config) -> dict:
+    """Train ``cfg.method`` with PPO, checkpointing every iteration; returns the summary."""
+    run = RunDir(cfg.runs, cfg.method, cfg.reward).create()
+    torch.manual_seed(cfg.seed)
+    method = methods.build(cfg.method, cfg.runs, cfg.reward, cfg.kbsf, cfg.deep)
+    settings = methods.EnvSettings(source=cfg.source, reward=cfg.reward)
+
+    # Environments: the method's observation, normalised over real aircraft
+    norms = methods.fit_norms(settings, method, cfg.scenarios_per_env, cfg.seed)
+    probe = methods.make_env(settings, method, "train", 1, cfg.seed, norms)
+
+    # Models and loss
+    models = method.make_models(probe)
+    n_flights = probe.base_env.layout["flights"]
+    probe.close()
+    loss, gae = ppo_loss(models.actor, models.critic, clip_epsilon=cfg.clip, entropy_coeff=cfg.entropy,
+                         gamma=cfg.gamma, lmbda=cfg.lmbda)
+    loss.set_keys(action=models.action_key, sample_log_prob=models.log_prob_key)
+    optim = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
+
+    iteration, frames_done = 0, 0
+    if cfg.resume and run.checkpoint.exists():
+        state = checkpoint.load(run.checkpoint)
+        models.actor.load_state_dict(state["actor"])
+        models.critic.load_state_dict(state["critic"])
+        optim.load_state_dict(state["optim"])
+        for norm, saved in zip(norms, state["norms"]):
+            norm.load_state_dict(saved)
+        torch.set_rng_state(state["rng"])
+        iteration, frames_done = state["iteration"], state["frames"]
+        print(f"resumed from {run.checkpoint} at iteration {iteration} ({frames_done} frames)")
+
+    # Collector: each worker steps its own simulator server; new seeds after a resume
+    frames_per_batch = cfg.scenarios_per_env * cfg.steps_per_batch * cfg.workers
+    env_fns = [partial(methods.make_env, settings, method, "train", cfg.scenarios_per_env,
+                       cfg.seed + 1000 * (iteration + 1) + w, norms, reward_scale=cfg.reward_scale)
+               for w in range(cfg.workers)]
+    remaining = max(cfg.frames - frames_done, frames_per_batch)
+    if cfg.workers == 1:
+        collector = Collector(env_fns[0], models.policy, frames_per_batch=frames_per_batch, total_frames=remaining)
+    else:
+        collector = MultiSyncCollector(env_fns, models.policy, frames_per_batch=frames_per_batch, total_frames=remaining)
+    buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
+                          batch_size=cfg.minibatch)
+    logger = run.logger(cfg.logger)
+    days = DayReturns(cfg.scenarios_per_env * cfg.workers, n_flights, cfg.reward_scale)
+
+    timing = {"collect_seconds": 0.0, "update_seconds": 0.0, "aircraft_steps": 0}
+    bar = tqdm(total=cfg.frames, initial=frames_done, desc=f"{method.name} frames")
+    waited = time.perf_counter()
+    for batch in collector:
+        t0 = time.perf_counter()
+        timing["collect_seconds"] += t0 - waited
+        batch = batch.reshape(-1, batch.shape[-1]) if batch.ndim > 2 else batch  # [envs, T]
+
+        # Advantages over each aircraft's own trajectory, normalised over real aircraft
+        with torch.no_grad():
+            gae(batch)
+        normalise_advantage(batch)
+        buffer.empty()
+        buffer.extend(batch.reshape(-1))
+
+        # Epochs of minibatches
+        losses = []
+        for _ in range(cfg.epochs):
+            for minibatch in buffer:
+                parts = loss(minibatch)
+                total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
+                optim.zero_grad()
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
+                optim.step()
+                losses.append({k: v.item() for k, v in parts.items() if v.numel() == 1})
+        collector.update_policy_weights_()
+        iteration += 1
+        frames_done += batch.numel()
+        bar.update(batch.numel())
+
+        # Logs and a checkpoint
+        aircraft_steps = int(batch.get(MASK).sum())
+        metrics = batch_metrics(batch, cfg.reward_scale) | {k: sum(d[k] for d in losses) / len(losses) for k in losses[0]}
+        metrics["update_seconds"] = time.perf_counter() - t0
+        metrics["aircraft_steps_per_s"] = aircraft_steps / (time.perf_counter() - waited)
+        timing["update_seconds"] += metrics["update_seconds"]
+        timing["aircraft_steps"] += aircraft_steps
+        for name, value in metrics.items():
+            logger.log_scalar(name, value, step=frames_done)
+        for value in days.update(batch):
+            logger.log_scalar("day_reward_per_aircraft", value, step=frames_done)
+        checkpoint.save({
+            "actor": models.actor.state_dict(), "critic": models.critic.state_dict(), "optim": optim.state_dict(),
+            "norms": checkpoint.norms_state(norms), "rng": torch.get_rng_state(),
+            "iteration": iteration, "frames": frames_done, "config": asdict(cfg), "method": method.name,
+        }, run.checkpoint)
+        waited = time.perf_counter()
+    bar.close()
+    collector.shutdown()
+
+    # The greedy policy against the scheduled baseline on validation scenarios
+    env = methods.make_env(settings, method, "validation", cfg.validation_scenarios, cfg.seed, norms,
+                           scenarios=list(range(cfg.validation_scenarios)))
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        validation = {"baseline": score(fly_days(env, ScheduledBaseline(), seed=cfg.seed), n_flights),
+                      method.name: score(fly_days(env, models.policy, seed=cfg.seed), n_flights)}
+    env.close()
+    add_gains(validation)
+    summary = {"method": method.name, "config": asdict(cfg), "iterations": iteration, "frames": frames_done,
+               "checkpoint": str(run.checkpoint)} | timing | {"validation": validation}
+    run.write_summary(summary)
+    print(json.dumps({name: round(row["reward_per_aircraft"], 1) for name, row in validation.items()}))
+    print(f"checkpoint, logs and summary in {run.path}/")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> dict:
+    return train(parse(Config, argv, __doc__, presets={"quick": (QUICK, "a budget that runs in about a minute")}))
 
 
 if __name__ == "__main__":

@@ -1,10 +1,11 @@
-"""The NNG bridge between a simulator server process and its clients (versioned binary frames)."""
+"""The NNG bridge between a simulator server process and its clients: transport only.
+
+:mod:`~torchrl_atc.bridge.protocol` is the wire format (versioned binary frames),
+:mod:`~torchrl_atc.bridge.server` serves a :class:`~torchrl_atc.sim.session.Session` and
+:mod:`~torchrl_atc.bridge.client` talks to one (or spawns it as a child process).
+"""
 
 from torchrl_atc.bridge.client import ServerUnavailable, SimClient, spawn
 from torchrl_atc.bridge.protocol import ProtocolError, RemoteError, VersionMismatch
-from torchrl_atc.bridge.service import SessionConfig, SimService
 
-__all__ = [
-    "ProtocolError", "RemoteError", "ServerUnavailable", "SessionConfig", "SimClient", "SimService",
-    "VersionMismatch", "spawn",
-]
+__all__ = ["ProtocolError", "RemoteError", "ServerUnavailable", "SimClient", "VersionMismatch", "spawn"]

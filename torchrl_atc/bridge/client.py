@@ -1,6 +1,6 @@
 """Client side of the bridge: talk to a simulator server, or spawn one as a child process.
 
-:class:`SimClient` has the same methods as :class:`~torchrl_atc.bridge.service.SimService`
+:class:`SimClient` has the same methods as :class:`~torchrl_atc.sim.session.Session`
 (``configure``, ``seed``, ``reset``, ``step``, ``lookahead``), so an environment does not
 care which one it holds. Every request waits at most ``timeout_s``; a server that died or
 stopped answering raises :class:`ServerUnavailable` (with the child's exit code when we
@@ -140,7 +140,7 @@ def spawn(url: str | None = None, *, timeout_s: float = 60.0, startup_timeout_s:
     """Start a server as a child process (dies with this process) and connect to it."""
     private = url is None
     url = listen_url(url)
-    cmd = [sys.executable, "-m", "torchrl_atc", "sim", "serve", "--listen", url, "--parent-pid", str(os.getpid())]
+    cmd = [sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, "--parent-pid", str(os.getpid())]
     process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
     try:
         client = SimClient(url, timeout_s=timeout_s, process=process, connect_timeout_s=startup_timeout_s)

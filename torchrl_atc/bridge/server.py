@@ -1,13 +1,15 @@
-"""The simulator server: a :class:`~torchrl_atc.bridge.service.SimService` behind an NNG REP socket.
+"""The simulator server: a :class:`~torchrl_atc.sim.session.Session` behind an NNG REP socket.
 
-``torchrl-atc sim serve --listen URL`` runs one. It answers every frame, a malformed one
-with an ERROR frame, and goes on serving; it polls its socket with a short timeout so that
-SIGTERM, SIGINT, a SHUTDOWN request or the death of the process that spawned it
-(``parent_pid``) end it cleanly, removing its ipc socket file.
+``python -m torchrl_atc.bridge.server --listen URL`` (or ``torchrl-atc sim serve``) runs one.
+It answers every frame, a malformed one with an ERROR frame, and goes on serving; it polls
+its socket with a short timeout so that SIGTERM, SIGINT, a SHUTDOWN request or the death of
+the process that spawned it (``parent_pid``) end it cleanly, removing its ipc socket file.
+Data paths in a CONFIGURE are resolved here, on the server's machine.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import sys
@@ -17,13 +19,13 @@ from pathlib import Path
 import pynng
 
 from torchrl_atc.bridge import protocol as P
-from torchrl_atc.bridge.service import SimService
 from torchrl_atc.bridge.urls import ipc_path, listen_url
+from torchrl_atc.sim.session import Session
 
 POLL_MS = 200
 
 
-def handle(service: SimService, frame: bytes, max_frame_bytes: int = P.MAX_FRAME_BYTES) -> tuple[bytes, bool]:
+def handle(session: Session, frame: bytes, max_frame_bytes: int = P.MAX_FRAME_BYTES) -> tuple[bytes, bool]:
     """The reply frame to one request frame, and whether the server should stop."""
     start = time.perf_counter()
     try:
@@ -37,17 +39,17 @@ def handle(service: SimService, frame: bytes, max_frame_bytes: int = P.MAX_FRAME
 
             meta = {"server": "torchrl-atc", "version": __version__, "protocol": P.VERSION, "pid": os.getpid()}
         elif kind == P.CONFIGURE:
-            meta = service.configure(msg.meta.get("settings", {}))
+            meta = session.configure(msg.meta.get("settings", {}))
         elif kind == P.SEED:
-            service.seed(_field(msg.meta, "seed", int))
+            session.seed(_field(msg.meta, "seed", int))
         elif kind == P.RESET:
-            arrays = service.reset(msg.arrays.get("which"))
+            arrays = session.reset(msg.arrays.get("which"))
         elif kind == P.STEP:
             if "action" not in msg.arrays:
                 raise P.ProtocolError("STEP needs an 'action' array")
-            arrays = service.step(msg.arrays["action"])
+            arrays = session.step(msg.arrays["action"])
         elif kind == P.LOOKAHEAD:
-            arrays = service.lookahead()
+            arrays = session.lookahead()
         elif kind == P.SHUTDOWN:
             return P.encode(P.Message(P.SHUTDOWN | P.REPLY)), True
         else:
@@ -87,7 +89,7 @@ def serve(url: str, *, parent_pid: int | None = None, max_frame_bytes: int = P.M
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.append(True))
     url = listen_url(url)
-    service = SimService()
+    session = Session()
     sock_path = ipc_path(url)
     with pynng.Rep0(recv_max_size=2 * max_frame_bytes) as sock:
         sock.recv_timeout = POLL_MS
@@ -106,7 +108,7 @@ def serve(url: str, *, parent_pid: int | None = None, max_frame_bytes: int = P.M
                     frame = sock.recv_msg().bytes  # not recv(): pynng 0.9's recv() fails on an empty message
                 except pynng.Timeout:
                     continue
-                reply, shutdown = handle(service, frame, max_frame_bytes)
+                reply, shutdown = handle(session, frame, max_frame_bytes)
                 try:
                     sock.send(reply)
                 except pynng.Timeout:
@@ -117,3 +119,30 @@ def serve(url: str, *, parent_pid: int | None = None, max_frame_bytes: int = P.M
         finally:
             if sock_path is not None and os.path.exists(sock_path):
                 os.unlink(sock_path)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The server's options (shared with ``torchrl-atc sim serve``)."""
+    parser.add_argument(
+        "--listen",
+        default=None,
+        help="ipc://PATH or tcp://HOST:PORT (tcp://:PORT binds 127.0.0.1); default: a private ipc socket",
+    )
+    parser.add_argument("--parent-pid", type=int, default=None, help="exit when this process dies (set by spawners)")
+    parser.add_argument("--max-frame-mb", type=float, default=256.0, help="largest request frame accepted (MiB)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve with parsed :func:`add_arguments` options."""
+    serve(args.listen, parent_pid=args.parent_pid, max_frame_bytes=int(args.max_frame_mb * 2**20))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m torchrl_atc.bridge.server", description="Serve a simulator session over NNG.")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -14,6 +14,7 @@ import numpy as np
 from torchrl_atc.cli.common import add_sim_options, add_source, emit
 from torchrl_atc.cli.sim_cmd import config_from, scenario_shifts
 from torchrl_atc.data import data_dir, load_source
+from torchrl_atc.keys import MASK
 from torchrl_atc.sim import Simulator
 from torchrl_atc.sim.rollout import rollout
 
@@ -44,12 +45,6 @@ def register(groups) -> None:
     p.add_argument("--width", type=float, default=3.0, help="kernel width (standardised units)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_kbsf)
-
-    p = cmds.add_parser("train", help="agent-steps per second of PPO collection and updates, 1 and 2 workers")
-    add_source(p, default="elsa")
-    p.add_argument("--frames", type=int, default=1_920, help="environment steps per measurement")
-    p.add_argument("--json", action="store_true")
-    p.set_defaults(func=_train)
 
 
 def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int):
@@ -102,7 +97,7 @@ def _env_day(env, repeat: int):
         ended = torch.zeros(env.batch_size, dtype=torch.bool)
         steps = agent_steps = 0
         while not ended.all():
-            agent_steps += int(td.get(("aircraft", "mask")).sum())
+            agent_steps += int(td.get(MASK).sum())
             td = env.rand_step(td)
             ended |= td.get(("next", "done")).reshape(-1)
             td = step_mdp(td)
@@ -171,24 +166,4 @@ def _kbsf(args) -> int:
         "policy_iterations": fit.iterations,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }, args.json)
-    return 0
-
-
-def _train(args) -> int:
-    import tempfile
-
-    from torchrl_atc.training.methods import deep_marl
-    from torchrl_atc.training.ppo import PPOConfig, train
-
-    figures = {"source": args.source, "frames": args.frames}
-    for workers in (1, 2):
-        with tempfile.TemporaryDirectory() as out:
-            cfg = PPOConfig(source=args.source, workers=workers, frames=args.frames, steps_per_batch=40,
-                            scenarios_per_env=4, epochs=4, validation_scenarios=1, out=out)
-            s = train(cfg, deep_marl())
-        figures[f"workers{workers}_collect_aircraft_steps_per_s"] = s["aircraft_steps"] / s["collect_seconds"]
-        figures[f"workers{workers}_update_aircraft_steps_per_s"] = s["aircraft_steps"] * cfg.epochs / s["update_seconds"]
-        figures[f"workers{workers}_collect_seconds"] = s["collect_seconds"]
-        figures[f"workers{workers}_update_seconds"] = s["update_seconds"]
-    emit(figures, args.json)
     return 0

@@ -6,39 +6,45 @@ import json
 
 
 def register(groups) -> None:
+    from torchrl_atc.evaluation.registry import METHODS, PAPER_METHODS
+
     p = groups.add_parser("evaluate", help="compare methods on held-out scenarios (table, JSON, figures)")
-    p.add_argument("--methods", default="baseline,local_search,kbsf,ppo,ddmarl,ensemble")
-    p.add_argument("--fuel", default="high,medium,low", help="reward presets")
-    p.add_argument("--split", default="test")
-    p.add_argument("--episodes", type=int, default=30, help="scenarios of the split, flown at once")
-    p.add_argument("--checkpoints", default="logs", help="where the recipes wrote kbsf/, ppo/, ddmarl/, ensemble/")
-    p.add_argument("--out", default="logs/evaluation")
-    p.add_argument("--source", default=None)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--record", default=None, help="also write the last method's rollouts to this MCAP file")
+    p.add_argument("--methods", default=",".join(PAPER_METHODS),
+                   help=f"comma-separated, of {', '.join(METHODS)} (default: the paper's table)")
+    p.add_argument("--reward", default="high,medium,low", help="comma-separated reward presets (default: %(default)s)")
+    p.add_argument("--split", default="test", help="scenario split (default: %(default)s)")
+    p.add_argument("--episodes", type=int, default=30, help="scenarios of the split, flown at once (default: %(default)s)")
+    p.add_argument("--runs", default="logs", help="where the recipes wrote kbsf/, ppo/, ddmarl/, ensemble/ (default: %(default)s)")
+    p.add_argument("--out", default="logs/evaluation", help="where the table, JSON and figures go (default: %(default)s)")
+    p.add_argument("--source", default=None, help="traffic (default: elsa when its file is in the data dir, else so6:italy)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the policies and scenario order (default: %(default)s)")
+    p.add_argument("--record", default=None, metavar="FILE", help="also write one method's days to this MCAP file")
+    p.add_argument("--record-method", default=None, help="the method --record logs (default: the last of --methods)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(func=_evaluate)
 
 
 def _evaluate(args) -> int:
-    from torchrl_atc.evaluation.compare import METHODS, evaluate, markdown, write
+    from torchrl_atc.evaluation.compare import evaluate
+    from torchrl_atc.evaluation.registry import check
+    from torchrl_atc.evaluation.report import markdown, write
     from torchrl_atc.record import RolloutRecorder
 
-    methods = args.methods.split(",")
-    unknown = set(methods) - set(METHODS)
-    if unknown:
-        raise ValueError(f"unknown methods {sorted(unknown)}; choose from {', '.join(METHODS)}")
-    recorder = None
+    methods, presets = args.methods.split(","), args.reward.split(",")
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be at least 1, got {args.episodes}")
+    check(methods, presets, args.runs)
+    recorder, record = None, args.record_method or methods[-1]
     if args.record:
-        recorder = RolloutRecorder(args.record, {"policy": methods[-1], "split": args.split, "seed": args.seed,
-                                                 "episodes": args.episodes, "presets": args.fuel})
+        recorder = RolloutRecorder(args.record, {"policy": record, "split": args.split, "seed": args.seed,
+                                                 "episodes": args.episodes, "presets": presets})
     try:
-        results = evaluate(methods, args.fuel.split(","), args.split, args.episodes, args.checkpoints,
-                           args.source, args.seed, recorder)
+        results = evaluate(methods, presets, args.split, args.episodes, args.runs, args.source, args.seed,
+                           recorder, record)
     finally:
         if recorder is not None:
             recorder.close()
-    written = write(results, args.out, checkpoints=args.checkpoints)
+    written = write(results, args.out, runs=args.runs)
     print(json.dumps(results, indent=2) if args.json else markdown(results))
     print("wrote " + ", ".join(str(p) for p in written))
     return 0

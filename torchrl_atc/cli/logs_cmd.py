@@ -18,27 +18,29 @@ def register(groups) -> None:
     p = cmds.add_parser("plot", help="the tracks on a map as PNG, conflicts marked")
     p.add_argument("file")
     p.add_argument("--out", default=None, help="PNG path (default: next to the log)")
-    p.add_argument("--scenario", type=int, default=None, help="one scenario only (default: the first)")
+    p.add_argument("--preset", default=None, help="the reward preset of the day to plot (default: the first recorded)")
+    p.add_argument("--scenario", type=int, default=None, help="the scenario to plot (default: the first recorded)")
     p.set_defaults(func=_plot)
 
 
 def summarise(path: str) -> dict:
     """What ``logs inspect`` prints, as a dict."""
-    from torchrl_atc.record import read_records, read_steps
+    from torchrl_atc.keys import EVENTS
+    from torchrl_atc.record import read_records, steps_of
 
     metadata, messages = read_records(path)
-    steps = read_steps(path)
     times = [m[2] for m in messages]
     per_scenario = {}
-    for scenario, seq in steps.items():
+    for (preset, scenario), seq in sorted(steps_of(messages).items()):
         flights = set()
         reward = conflicts = 0.0
         for st in seq:
             flights.update(st["flight"].tolist())
             reward += st["reward"].sum().item()
-            conflicts += st["conflict"].sum().item()
-        per_scenario[scenario] = {"steps": len(seq), "flights": len(flights), "conflict_aircraft_steps": int(conflicts),
-                                  "reward_per_flight_seen": reward / max(len(flights), 1)}
+            conflicts += (st["events"][:, EVENTS.index("conflict")] > 0).sum().item()
+        per_scenario[f"{preset}/{scenario}"] = {"steps": len(seq), "flights": len(flights),
+                                                "conflict_aircraft_steps": int(conflicts),
+                                                "reward_per_flight_seen": reward / max(len(flights), 1)}
     iso = lambda ns: datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).isoformat()  # noqa: E731
     return {
         "file": path,
@@ -63,15 +65,24 @@ def _plot(args) -> int:
     import matplotlib.pyplot as plt
     import torch
 
+    from torchrl_atc.keys import EVENTS, LOCAL_FEATURES
     from torchrl_atc.record import read_steps
 
     steps = read_steps(args.file)
-    scenario = args.scenario if args.scenario is not None else min(steps)
+    if not steps:
+        raise ValueError(f"{args.file}: no recorded steps to plot")
+    days = sorted(d for d in steps if args.preset in (None, d[0]) and args.scenario in (None, d[1]))
+    if not days:
+        raise ValueError(f"{args.file}: no day recorded for preset {args.preset} and scenario {args.scenario}; "
+                         f"recorded: {', '.join(f'{p}/{s}' for p, s in sorted(steps))}")
+    preset, scenario = days[0]
+    lat_i, lon_i, conflict_i = LOCAL_FEATURES.index("lat_rad"), LOCAL_FEATURES.index("lon_rad"), EVENTS.index("conflict")
     tracks: dict[int, list] = {}
     conflicts = []
-    for st in steps[scenario]:
-        lat, lon = torch.rad2deg(st["local"][:, 0]), torch.rad2deg(st["local"][:, 1])
-        for f, la, lo, c in zip(st["flight"].tolist(), lat.tolist(), lon.tolist(), st["conflict"].tolist()):
+    for st in steps[(preset, scenario)]:
+        lat, lon = torch.rad2deg(st["local"][:, lat_i]), torch.rad2deg(st["local"][:, lon_i])
+        lost = (st["events"][:, conflict_i] > 0).tolist()
+        for f, la, lo, c in zip(st["flight"].tolist(), lat.tolist(), lon.tolist(), lost):
             tracks.setdefault(f, []).append((lo, la))
             if c:
                 conflicts.append((lo, la))
@@ -87,8 +98,8 @@ def _plot(args) -> int:
     ax.set_ylabel("latitude (°)")
     mean_lat = torch.tensor([p[1] for t in tracks.values() for p in t]).mean()
     ax.set_aspect(1.0 / max(0.2, float(torch.cos(torch.deg2rad(mean_lat)))))  # degrees east are shorter
-    ax.set_title(f"{len(tracks)} flights, scenario {scenario}")
-    out = args.out or str(args.file).rsplit(".", 1)[0] + f"_scenario{scenario}.png"
+    ax.set_title(f"{len(tracks)} flights, {preset} fuel, scenario {scenario}")
+    out = args.out or str(args.file).rsplit(".", 1)[0] + f"_{preset}_scenario{scenario}.png"
     fig.savefig(out, dpi=120, bbox_inches="tight")
     print(f"wrote {out}")
     return 0

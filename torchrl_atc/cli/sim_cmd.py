@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from torchrl_atc.bridge import server
 from torchrl_atc.cli.common import add_sim_options, add_source, emit
 from torchrl_atc.data import ScenarioSet, data_dir, default_source, load_source
 from torchrl_atc.sim import SimConfig, Simulator
@@ -20,14 +21,8 @@ def register(groups) -> None:
     p.set_defaults(func=_run)
 
     p = cmds.add_parser("serve", help="serve simulator sessions over NNG (the bridge a TorchRL env talks to)")
-    p.add_argument(
-        "--listen",
-        default=None,
-        help="ipc://PATH or tcp://HOST:PORT (tcp://:PORT binds 127.0.0.1); default: a private ipc socket",
-    )
-    p.add_argument("--parent-pid", type=int, default=None, help="exit when this process dies (set by spawners)")
-    p.add_argument("--max-frame-mb", type=float, default=256.0, help="largest request frame accepted")
-    p.set_defaults(func=_serve)
+    server.add_arguments(p)
+    p.set_defaults(func=server.run)
 
 
 def config_from(args) -> SimConfig:
@@ -42,13 +37,6 @@ def scenario_shifts(plans, split: str, n: int):
     if split == "day":
         return np.zeros((n, plans.n_flights))
     return ScenarioSet.of_split(plans, split).shifts_batch(np.arange(n))
-
-
-def _serve(args) -> int:
-    from torchrl_atc.bridge.server import serve
-
-    serve(args.listen, parent_pid=args.parent_pid, max_frame_bytes=int(args.max_frame_mb * 2**20))
-    return 0
 
 
 def _run(args) -> int:

@@ -1,16 +1,18 @@
 """``ATCEnv``: the air traffic simulator as a multi-agent TorchRL environment.
 
-Layout, by TorchRL's multi-agent conventions (B = ``num_scenarios``, S = slots)::
+Layout, by TorchRL's multi-agent conventions (B = ``num_scenarios``, S = slots, N observed
+neighbours; names and orders in :mod:`torchrl_atc.keys`)::
 
-    ("aircraft", "local")        [B, S, 7]       own state (see sim.LOCAL_FEATURES), SI units
-    ("aircraft", "neighbours")   [B, S, N, 3]    N nearest: distance, range rate, altitude diff
+    ("aircraft", "local")        [B, S, L]       own state (keys.LOCAL_FEATURES), SI units
+    ("aircraft", "neighbours")   [B, S, N, K]    N nearest (keys.NEIGHBOUR_FEATURES)
     ("aircraft", "grids")        [B, S, 2, 3, 3] aircraft counts, coarse and fine geohash grids
     ("aircraft", "mask")         [B, S]          True where a slot holds an airborne aircraft
     ("aircraft", "flight")       [B, S]          the slot's flight index in the day, -1 if empty
-    ("aircraft", "action")       [B, S]          0 slow down, 1 keep, 2 speed up
+    ("aircraft", "action")       [B, S]          0 slow down, 1 keep, 2 speed up (keys.ACTIONS)
     ("aircraft", "reward")       [B, S, 1]       the slot's aircraft's reward for the step
-    ("aircraft", "reward_terms") [B, S, 4]       conflict, congestion, delay, fuel (weighted)
-    ("aircraft", "conflict")     [B, S]          lost separation during the step
+    ("aircraft", "reward_terms") [B, S, 4]       the reward's terms, weighted (keys.REWARD_TERMS)
+    ("aircraft", "events")       [B, S, 4]       what they weigh, unweighted (keys.EVENTS):
+                                                 lost separation, congested, km late, (v − v0)²
     ("aircraft", "done"/"terminated") [B, S, 1]  the aircraft left (done also at the horizon)
     "done"/"terminated"/"truncated"   [B, 1]     the scenario's day is over / capped
     "scenario" [B], "time_s" [B, 1]              which scenario of the split, its clock
@@ -27,6 +29,7 @@ the same observations, rewards and seeds.
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -35,16 +38,18 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-GROUP = "aircraft"
+from torchrl_atc.keys import GROUP, N_ACTIONS, REWARD
+from torchrl_atc.sim.session import SessionConfig
+
 BACKENDS = ("spawn", "connect", "inproc")
 
 
 def open_session(backend: str, url: str | None, timeout_s: float):
     """A simulator session: in this process, or a client of a (spawned) server."""
     if backend == "inproc":
-        from torchrl_atc.bridge.service import SimService
+        from torchrl_atc.sim.session import Session
 
-        return SimService()
+        return Session()
     if backend == "spawn":
         from torchrl_atc.bridge.client import spawn
 
@@ -63,7 +68,7 @@ class ATCEnv(EnvBase):
 
     Args:
         source: ``elsa``, ``so6``, ``so6:REGION`` or a file (default: ELSA when its file is
-            in the data directory, else ``so6:italy``).
+            in the simulator side's data directory, else ``so6:italy``).
         split: scenario split to draw from (``train``, ``validation``, ``test``).
         scenarios: indices into the split to draw from (default: all of it).
         num_scenarios: B, scenarios stepped at once.
@@ -78,7 +83,8 @@ class ATCEnv(EnvBase):
             next-step reward for its three actions with the others keeping their speed
             (what local search needs; the simulator sends it with every observation).
         timeout_s: the longest one request to the simulator may take.
-        data_dir: the data directory (default ``$TORCHRL_ATC_DATA`` or the user cache).
+        data_dir: the data directory on the simulator's side (default: there,
+            ``$TORCHRL_ATC_DATA`` or the user cache).
     """
 
     def __init__(
@@ -99,28 +105,24 @@ class ATCEnv(EnvBase):
         data_dir: str | Path | None = None,
         device: str | torch.device = "cpu",
     ):
-        from torchrl_atc.data import data_dir as resolve_data_dir
-        from torchrl_atc.data import default_source
-
         super().__init__(batch_size=torch.Size([num_scenarios]), device=device)
-        root = resolve_data_dir(data_dir)
-        self.settings = {
-            "source": source or default_source(root),
-            "data_dir": str(root),
-            "split": split,
-            "scenarios": None if scenarios is None else [int(i) for i in scenarios],
-            "batch": int(num_scenarios),
-            "reward": reward,
-            "seed": int(seed),
-            "slots": slots,
-            "options": dict(sim_options or {}),
-            "lookahead": bool(lookahead),
-        }
+        self.session_config = SessionConfig(
+            source=source,
+            data_dir=None if data_dir is None else str(data_dir),
+            split=split,
+            scenarios=None if scenarios is None else [int(i) for i in scenarios],
+            batch=int(num_scenarios),
+            reward=reward,
+            seed=int(seed),
+            slots=slots,
+            options=dict(sim_options or {}),
+            lookahead=bool(lookahead),
+        )
         self.backend = backend
         self.with_lookahead = lookahead
         self._session = open_session(backend, url, timeout_s)
         try:
-            self.layout = self._session.configure(self.settings)
+            self.layout = self._session.configure(asdict(self.session_config))
         except Exception:
             self._close_session()
             raise
@@ -131,23 +133,23 @@ class ATCEnv(EnvBase):
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
         b, s = self.batch_size[0], self.n_slots
-        n_nb = self.layout["n_neighbours"]
-        n_local, n_nb_feat = len(self.layout["local_features"]), len(self.layout["neighbour_features"])
-        n_terms = len(self.layout["reward_terms"])
+        layout = self.layout
+        n_nb = layout["n_neighbours"]
+        n_local, n_nb_feat = len(layout["local_features"]), len(layout["neighbour_features"])
         flag = dict(n=2, dtype=torch.bool, device=self.device)
         group = Composite(
             local=Unbounded((b, s, n_local), device=self.device),
             neighbours=Unbounded((b, s, n_nb, n_nb_feat), device=self.device),
-            grids=Unbounded((b, s, 2, 3, 3), device=self.device),
+            grids=Unbounded((b, s, *layout["grid_shape"]), device=self.device),
             mask=Categorical(shape=(b, s), **flag),
             flight=Unbounded((b, s), dtype=torch.int64, device=self.device),
-            reward_terms=Unbounded((b, s, n_terms), device=self.device),
-            conflict=Categorical(shape=(b, s), **flag),
+            reward_terms=Unbounded((b, s, len(layout["reward_terms"])), device=self.device),
+            events=Unbounded((b, s, len(layout["events"])), device=self.device),
             shape=(b, s),
             device=self.device,
         )
         if self.with_lookahead:
-            group["lookahead"] = Unbounded((b, s, 3), dtype=torch.float64, device=self.device)
+            group["lookahead"] = Unbounded((b, s, N_ACTIONS), dtype=torch.float64, device=self.device)
         self.observation_spec = Composite(
             {GROUP: group},
             scenario=Unbounded((b,), dtype=torch.int64, device=self.device),
@@ -156,7 +158,7 @@ class ATCEnv(EnvBase):
             device=self.device,
         )
         self.action_spec = Composite(
-            {GROUP: Composite(action=Categorical(3, shape=(b, s), device=self.device), shape=(b, s))},
+            {GROUP: Composite(action=Categorical(N_ACTIONS, shape=(b, s), device=self.device), shape=(b, s))},
             shape=(b,),
         )
         self.reward_spec = Composite(
@@ -194,7 +196,7 @@ class ATCEnv(EnvBase):
         action = tensordict.get((GROUP, "action")).cpu().numpy().astype(np.int8)
         out = self._session.step(action)
         td = self._to_tensordict(out, step=True)
-        self._last = td.exclude(("aircraft", "reward"))
+        self._last = td.exclude(REWARD)
         return td
 
     def _set_seed(self, seed: int | None) -> None:
@@ -202,7 +204,7 @@ class ATCEnv(EnvBase):
             self._session.seed(int(seed))
 
     def lookahead(self) -> torch.Tensor:
-        """[B, S, 3] each slot's global next-step reward for its three actions."""
+        """[B, S, N_ACTIONS] each slot's global next-step reward for each of its actions."""
         return torch.as_tensor(self._session.lookahead()["value"], device=self.device)
 
     # -------------------------------------------------------------- internals
@@ -223,16 +225,15 @@ class ATCEnv(EnvBase):
             group.update(
                 reward=t("reward").unsqueeze(-1),
                 reward_terms=t("reward_terms"),
-                conflict=t("conflict"),
+                events=t("events"),
                 done=t("agent_done").unsqueeze(-1),
                 terminated=t("agent_terminated").unsqueeze(-1),
             )
         else:
-            n_terms = len(self.layout["reward_terms"])
             no_done = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)
             group.update(
-                reward_terms=torch.zeros(b, s, n_terms, device=self.device),
-                conflict=torch.zeros(b, s, dtype=torch.bool, device=self.device),
+                reward_terms=torch.zeros(b, s, len(self.layout["reward_terms"]), device=self.device),
+                events=torch.zeros(b, s, len(self.layout["events"]), device=self.device),
                 done=no_done,
                 terminated=no_done.clone(),
             )

@@ -13,18 +13,17 @@ from __future__ import annotations
 import torch
 from torchrl.envs import CatTensors, Compose, EnvBase, ExcludeTransform, FlattenObservation, ObservationNorm
 
-A = "aircraft"
-OBSERVATION = (A, "observation")
+from torchrl_atc.keys import GRID_COUNTS, GROUP, LOCAL, MASK, NEIGHBOURS, OBSERVATION
 
 
 def deep_observation(with_grids: bool = True, out_key=OBSERVATION) -> Compose:
     """Transforms writing ``out_key`` (default ``("aircraft", "observation")``): local +
     neighbours (+ grids)."""
-    parts = [FlattenObservation(-2, -1, in_keys=[(A, "neighbours")], out_keys=[(A, "neighbours_flat")])]
-    keys = [(A, "local"), (A, "neighbours_flat")]
+    parts = [FlattenObservation(-2, -1, in_keys=[NEIGHBOURS], out_keys=[(GROUP, "neighbours_flat")])]
+    keys = [LOCAL, (GROUP, "neighbours_flat")]
     if with_grids:
-        parts.append(FlattenObservation(-3, -1, in_keys=[(A, "grids")], out_keys=[(A, "grids_flat")]))
-        keys.append((A, "grids_flat"))
+        parts.append(FlattenObservation(-3, -1, in_keys=[GRID_COUNTS], out_keys=[(GROUP, "grids_flat")]))
+        keys.append((GROUP, "grids_flat"))
     parts.append(CatTensors(in_keys=keys, out_key=out_key, del_keys=False, sort=False))
     parts.append(ExcludeTransform(*keys[1:]))  # the flattened copies; the originals stay
     return Compose(*parts)
@@ -38,6 +37,6 @@ def masked_observation_norm(env: EnvBase, steps: int = 200, key=OBSERVATION, see
     torch.manual_seed(seed)
     env.set_seed(seed)
     data = env.rollout(steps, break_when_any_done=False)
-    x = data.get(key)[data.get((A, "mask"))]
+    x = data.get(key)[data.get(MASK)]
     loc, scale = x.mean(0), x.std(0).clamp_min(1e-6)
     return ObservationNorm(loc=loc, scale=scale, in_keys=[key], out_keys=[out_key or key], standard_normal=True)

@@ -19,10 +19,11 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-A = "aircraft"
-ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION = (A, "arbiter_action"), (A, "kbsf_action"), (A, "deep_action")
-ACTION, MASK = (A, "action"), (A, "mask")
-KEEP = 1
+from torchrl_atc.keys import ACTION, GROUP, KEEP, MASK
+
+ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION = (GROUP, "arbiter_action"), (GROUP, "kbsf_action"), (GROUP, "deep_action")
+SUBPOLICIES = ("kbsf", "deep_marl")
+"""What each arbitrator action chooses."""
 
 
 class ChooseAction(TensorDictModuleBase):

@@ -2,8 +2,9 @@
 TensorDictModule: π(s) = argmax_a Σ_i κ̄(s, s̄_i) Q*(s̄_i, a), the paper's Eq. (3).
 
 Its whole state lives in buffers (representative states s̄, Q*, the kernel width τ̄, the
-feature mean μ and scale σ), so ``state_dict()``/``load_state_dict()`` and
-``torch.save``/``torch.load(weights_only=True)`` round-trip it. Fitting is in
+feature mean μ and scale σ), so its ``state_dict()`` is all a file needs
+(``torchrl_atc.training.checkpoint.save``) and :meth:`KBSFPolicy.load` reads it back with
+``torch.load(weights_only=True)``. Fitting is in
 :mod:`torchrl_atc.objectives.kbsf`.
 
 Features: the local view of the aircraft (``("aircraft", "local")``) and its nearest
@@ -18,12 +19,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-LOCAL, NEIGHBOURS, MASK, ACTION = ("aircraft", "local"), ("aircraft", "neighbours"), ("aircraft", "mask"), ("aircraft", "action")
-KEEP = 1
+from torchrl_atc.keys import ACTION, KEEP, LOCAL, MASK, NEIGHBOURS
 
 
 def kbsf_features(local: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
-    """[..., 7 + N·3] the KBSF state of each aircraft, in float64."""
+    """[..., L + N·K] the KBSF state of each aircraft (local features, then the neighbours'
+    flattened), in float64."""
     return torch.cat((local, neighbours.flatten(-2)), dim=-1).to(torch.float64)
 
 
@@ -76,16 +77,9 @@ class KBSFPolicy(TensorDictModuleBase):
             action[mask] = self.q_values(features[mask]).argmax(dim=-1)
         return tensordict.set(self.out_keys[0], action)
 
-    def save(self, path: str | Path) -> None:
-        """Write the policy (tensors only) to ``path`` atomically."""
-        path = Path(path)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        torch.save(self.state_dict(), tmp)
-        tmp.replace(path)
-
     @classmethod
     def load(cls, path: str | Path, action_key=ACTION) -> "KBSFPolicy":
-        """A policy from a file written by :meth:`save` (loaded with ``weights_only=True``)."""
+        """A policy from a file holding its ``state_dict()`` (loaded with ``weights_only=True``)."""
         state = torch.load(path, weights_only=True)
         policy = cls(state["states"], state["q"], float(state["width"]), state["mean"], state["scale"], action_key)
         policy.load_state_dict(state)

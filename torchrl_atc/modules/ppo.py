@@ -17,18 +17,19 @@ from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import MultiAgentGAE
 
-A = "aircraft"
-OBSERVATION, MASK = (A, "observation"), (A, "mask")
+from torchrl_atc.keys import ACTION, DONE, GROUP, MASK, N_ACTIONS, OBSERVATION, REWARD, TERMINATED
+
 KEYS = dict(
-    action=(A, "action"),
-    sample_log_prob=(A, "action_log_prob"),
-    value=(A, "state_value"),
-    advantage=(A, "advantage"),
-    value_target=(A, "value_target"),
-    reward=(A, "reward"),
-    done=(A, "done"),
-    terminated=(A, "terminated"),
+    action=ACTION,
+    sample_log_prob=(GROUP, "action_log_prob"),
+    value=(GROUP, "state_value"),
+    advantage=(GROUP, "advantage"),
+    value_target=(GROUP, "value_target"),
+    reward=REWARD,
+    done=DONE,
+    terminated=TERMINATED,
 )
+"""The keys of TorchRL's PPO loss and GAE, in the aircraft group."""
 
 
 def mlp(in_features: int, out_features: int, hidden: int = 256) -> MLP:
@@ -51,7 +52,7 @@ def categorical_actor(net: nn.Module, in_keys=(OBSERVATION,), action_key=KEYS["a
     )
 
 
-def shared_actor(obs_dim: int, hidden: int = 256, n_actions: int = 3) -> ProbabilisticActor:
+def shared_actor(obs_dim: int, hidden: int = 256, n_actions: int = N_ACTIONS) -> ProbabilisticActor:
     """Categorical policy over slow down / keep / speed up from ("aircraft", "observation")."""
     return categorical_actor(mlp(obs_dim, n_actions, hidden))
 

@@ -18,22 +18,20 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-KEEP = 1
-MASK = ("aircraft", "mask")
-ACTION = ("aircraft", "action")
-LOOKAHEAD = ("aircraft", "lookahead")
+from torchrl_atc.keys import ACTION, ACTIONS, KEEP, LOOKAHEAD, MASK
 
 
 class ConstantAction(TensorDictModuleBase):
-    """The same action for every aircraft at every step: 0 slow down, 1 keep, 2 speed up."""
+    """The same action for every aircraft at every step (an index into :data:`~torchrl_atc.keys.ACTIONS`)."""
 
     in_keys = [MASK]
     out_keys = [ACTION]
 
     def __init__(self, action: int):
         super().__init__()
-        if action not in (0, 1, 2):
-            raise ValueError(f"action must be 0 (slow down), 1 (keep) or 2 (speed up), not {action!r}")
+        if action not in range(len(ACTIONS)):
+            choices = ", ".join(f"{i} ({name})" for i, name in enumerate(ACTIONS))
+            raise ValueError(f"action must be one of {choices}, not {action!r}")
         self.action = action
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

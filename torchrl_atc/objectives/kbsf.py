@@ -28,10 +28,9 @@ import torch.nn.functional as F
 from sklearn.cluster import MiniBatchKMeans
 from tensordict import TensorDictBase
 
+from torchrl_atc.keys import ACTION, LOCAL, MASK, N_ACTIONS, NEIGHBOURS, REWARD, TERMINATED
 from torchrl_atc.modules.kbsf import KBSFPolicy, kbsf_features
 
-A = "aircraft"
-N_ACTIONS = 3
 _LOG_CUT = -35.0
 
 
@@ -52,14 +51,14 @@ class Transitions:
     @classmethod
     def from_batch(cls, batch: TensorDictBase) -> "Transitions":
         """The transitions of the airborne aircraft in a batch collected on ``ATCEnv``."""
-        mask = batch.get((A, "mask"))
+        mask = batch.get(MASK)
         nxt = batch.get("next")
         return cls(
-            state=kbsf_features(batch.get((A, "local")), batch.get((A, "neighbours")))[mask],
-            action=batch.get((A, "action"))[mask].long(),
-            reward=nxt.get((A, "reward"))[mask].squeeze(-1).double(),
-            next_state=kbsf_features(nxt.get((A, "local")), nxt.get((A, "neighbours")))[mask],
-            terminal=nxt.get((A, "terminated"))[mask].squeeze(-1),
+            state=kbsf_features(batch.get(LOCAL), batch.get(NEIGHBOURS))[mask],
+            action=batch.get(ACTION)[mask].long(),
+            reward=nxt.get(REWARD)[mask].squeeze(-1).double(),
+            next_state=kbsf_features(nxt.get(LOCAL), nxt.get(NEIGHBOURS))[mask],
+            terminal=nxt.get(TERMINATED)[mask].squeeze(-1),
         )
 
     @classmethod

@@ -2,17 +2,20 @@
 
 One file per run. Its metadata record ``run`` holds the configuration, data source, seed,
 policy and package versions. Each decision step of each scenario writes two JSON messages,
-timestamped with the scenario's clock:
+timestamped with the scenario's clock, on topics that name the reward preset the day was
+flown under (so several presets share a file without mixing):
 
-- ``/traffic/<scenario>``: a ``foxglove.GeoJSON`` FeatureCollection of the airborne
+- ``/<preset>/traffic/<scenario>``: a ``foxglove.GeoJSON`` FeatureCollection of the airborne
   aircraft (points at lon/lat, with flight, action, reward and conflict as properties), so
   Foxglove's Map panel shows the traffic;
-- ``/step/<scenario>``: the per-aircraft data of the step, schema ``torchrl_atc.Step``:
-  slot indices, flight, observation (local, neighbours, grids), action, reward and its terms,
-  conflict, done.
+- ``/<preset>/step/<scenario>``: the per-aircraft data of the step, schema
+  ``torchrl_atc.Step``: slot indices, flight, observation (local, neighbours, grids),
+  action, reward, its terms and events, done.
 
-Numbers are written at the resolution their units need (:data:`DECIMALS`: 0.6 m of
-latitude, 0.01 m/s, 1 m of distance, 10⁻⁶ of reward...), not as full float reprs: that
+Each step channel's metadata names its preset, scenario and the layout (feature, term and
+event names, in :mod:`torchrl_atc.keys` order), so a file describes itself. Numbers are
+written at the resolution their units need (:func:`decimals`, read from each name's unit
+suffix: 0.6 m of latitude, 0.01 m/s, 1 m of distance...), not as full float reprs: that
 halves the file, and every value still reads back within half a unit of its last decimal.
 
 Messages are written in compressed chunks as the run goes and the file is flushed after
@@ -27,22 +30,41 @@ import math
 from pathlib import Path
 
 import torch
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
-from mcap.records import Channel, Message, Metadata, Schema
 from tensordict import TensorDict, TensorDictBase
 
-A = "aircraft"
-DECIMALS = {
-    "local": (7, 7, 2, 4, 4, 0, 1),  # rad, rad, m/s, sin, cos, m, s
-    "neighbours": (0, 2, 0),  # m, m/s, m
-    "grids": (0,),  # aircraft counts
-    "reward": (6,),
-    "reward_terms": (6, 6, 6, 6),
-}
-"""Decimal places kept per column of each recorded float field."""
+from torchrl_atc.keys import (ACTION, ACTIONS, DONE, EVENT_VALUES, EVENTS, FLIGHT, GRID_COUNTS, GRID_SHAPE, LOCAL,
+                              LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS, REWARD, REWARD_TERM_VALUES,
+                              REWARD_TERMS)
+
+UNIT_DECIMALS = {"rad": 7, "mps": 2, "mps2": 4, "m": 0, "km": 3, "s": 1, "sin": 4, "cos": 4}
+"""Decimal places kept for a value, by the unit suffix of its name (see :mod:`torchrl_atc.keys`):
+7 decimals of a radian are 0.6 m on the ground."""
+COUNT_DECIMALS = 0
+"""Names without a unit suffix are counts or flags."""
+REWARD_DECIMALS = 6
+"""Rewards and reward terms."""
 COORDINATE_DECIMALS = 6
 """Decimal places of the GeoJSON longitudes and latitudes, in degrees (0.1 m)."""
+
+
+def decimals(name: str) -> int:
+    """Decimal places a recorded value named ``name`` keeps: by its unit suffix, or none for
+    a count or flag (a name without ``_``)."""
+    head, _, unit = name.rpartition("_")
+    if not head:
+        return COUNT_DECIMALS
+    if unit not in UNIT_DECIMALS:
+        raise ValueError(f"{name!r}: the recorder knows no unit {unit!r}; end the name with one of "
+                         f"{', '.join('_' + u for u in UNIT_DECIMALS)} (see torchrl_atc.keys)")
+    return UNIT_DECIMALS[unit]
+
+
+def _layout_decimals(names) -> tuple[int, ...]:
+    return tuple(decimals(n) for n in names)
+
 
 STEP_SCHEMA = {
     "title": "torchrl_atc.Step",
@@ -51,26 +73,29 @@ STEP_SCHEMA = {
         "scenario": {"type": "integer", "description": "index of the scenario in its split"},
         "time_s": {"type": "number", "description": "the scenario's clock, s since the Unix epoch"},
         "slots": {"type": "integer", "description": "slots per scenario"},
-        "n_neighbours": {"type": "integer", "description": "nearest aircraft observed"},
         "slot": {"type": "array", "items": {"type": "integer"}},
         "flight": {"type": "array", "items": {"type": "integer"}},
-        "local": {"type": "array", "description": "[n, 7] lat rad, lon rad, speed m/s, sin/cos heading, m to go, s late; "
-                  f"decimals {DECIMALS['local']}"},
-        "neighbours": {"type": "array", "description": "[n, N, 3] distance m, range rate m/s, altitude difference m; "
-                       f"decimals {DECIMALS['neighbours']}"},
-        "grids": {"type": "array", "description": "[n, 2, 3, 3] aircraft counts (integers)"},
-        "action": {"type": "array", "items": {"type": "integer"}, "description": "0 slow down, 1 keep, 2 speed up"},
-        "reward": {"type": "array", "items": {"type": "number"}, "description": f"decimals {DECIMALS['reward']}"},
-        "reward_terms": {"type": "array", "description": f"[n, 4] conflict, congestion, delay, fuel; decimals {DECIMALS['reward_terms']}"},
-        "conflict": {"type": "array", "items": {"type": "boolean"}},
+        "local": {"type": "array", "description": f"[n, {len(LOCAL_FEATURES)}] {', '.join(LOCAL_FEATURES)}"},
+        "neighbours": {"type": "array", "description": f"[n, N, {len(NEIGHBOUR_FEATURES)}] {', '.join(NEIGHBOUR_FEATURES)}"},
+        "grids": {"type": "array", "description": f"[n, {', '.join(map(str, GRID_SHAPE))}] aircraft counts (integers), coarse and fine geohash grids"},
+        "action": {"type": "array", "items": {"type": "integer"}, "description": ", ".join(f"{i} {a}" for i, a in enumerate(ACTIONS))},
+        "reward": {"type": "array", "items": {"type": "number"}},
+        "reward_terms": {"type": "array", "description": f"[n, {len(REWARD_TERMS)}] {', '.join(REWARD_TERMS)}"},
+        "events": {"type": "array", "description": f"[n, {len(EVENTS)}] {', '.join(EVENTS)} (unweighted)"},
         "done": {"type": "array", "items": {"type": "boolean"}},
     },
+    "description": "numbers keep the decimals their unit needs: " + ", ".join(f"_{u}: {d}" for u, d in UNIT_DECIMALS.items()),
 }
 GEOJSON_SCHEMA = {
     "title": "foxglove.GeoJSON",
     "type": "object",
     "properties": {"geojson": {"type": "string", "description": "GeoJSON data"}},
 }
+LAYOUT = {"local_features": LOCAL_FEATURES, "neighbour_features": NEIGHBOUR_FEATURES, "reward_terms": REWARD_TERMS,
+          "events": EVENTS, "grid_shape": GRID_SHAPE}
+"""The names each step channel's metadata records, so that a file reads back without this code's layout."""
+_LAT, _LON = LOCAL_FEATURES.index("lat_rad"), LOCAL_FEATURES.index("lon_rad")
+_CONFLICT = EVENTS.index("conflict")
 
 
 class RolloutRecorder:
@@ -95,60 +120,67 @@ class RolloutRecorder:
         self._geo_schema = self._writer.register_schema("foxglove.GeoJSON", "jsonschema", json.dumps(GEOJSON_SCHEMA).encode())
         self._channels: dict[str, int] = {}
         self._sequence = 0
-        self._chunks_seen = 0
+        self._decimals = {"local": _layout_decimals(LOCAL_FEATURES), "neighbours": _layout_decimals(NEIGHBOUR_FEATURES),
+                          "grids": (COUNT_DECIMALS,), "reward": (REWARD_DECIMALS,),
+                          "reward_terms": (REWARD_DECIMALS,) * len(REWARD_TERMS), "events": _layout_decimals(EVENTS)}
 
-    def _channel(self, topic: str, schema: int) -> int:
+    def _channel(self, topic: str, schema: int, metadata: dict[str, str]) -> int:
         if topic not in self._channels:
-            self._channels[topic] = self._writer.register_channel(topic, "json", schema)
+            self._channels[topic] = self._writer.register_channel(topic, "json", schema, metadata)
         return self._channels[topic]
 
-    def record(self, td: TensorDictBase) -> None:
-        """Record one transition of a batch: ``td`` is an env step's output (root
-        observation and action, with the ``"next"`` entries)."""
-        mask = td.get((A, "mask"))
+    def record(self, td: TensorDictBase, preset: str) -> None:
+        """Record one transition of a batch flown under the reward ``preset``: ``td`` is an
+        env step's output (root observation and action, with the ``"next"`` entries)."""
+        if not preset or "/" in preset:
+            raise ValueError(f"preset must be a non-empty name without '/', got {preset!r}")
+        mask = td.get(MASK)
         nxt = td.get("next")
         for b in range(mask.shape[0]):
             slot = torch.nonzero(mask[b]).squeeze(-1)
             t_ns = int(td.get("time_s")[b].item() * 1e9)
             scenario = int(td.get("scenario")[b])
-            local = td.get((A, "local"))[b, slot]
+            local = td.get(LOCAL)[b, slot]
             fields = {
                 "local": local,
-                "neighbours": td.get((A, "neighbours"))[b, slot],
-                "grids": td.get((A, "grids"))[b, slot],
-                "reward": nxt.get((A, "reward"))[b, slot, 0],
-                "reward_terms": nxt.get((A, "reward_terms"))[b, slot],
+                "neighbours": td.get(NEIGHBOURS)[b, slot],
+                "grids": td.get(GRID_COUNTS)[b, slot],
+                "reward": nxt.get(REWARD)[b, slot, 0],
+                "reward_terms": nxt.get(REWARD_TERM_VALUES)[b, slot],
+                "events": nxt.get(EVENT_VALUES)[b, slot],
             }
-            fields = {name: _rounded(value, DECIMALS[name]) for name, value in fields.items()}
+            fields = {name: _rounded(value, self._decimals[name]) for name, value in fields.items()}
             step = {
                 "scenario": scenario,
                 "time_s": float(td.get("time_s")[b]),
                 "slots": int(mask.shape[1]),
-                "n_neighbours": int(td.get((A, "neighbours")).shape[-2]),
                 "slot": slot.tolist(),
-                "flight": td.get((A, "flight"))[b, slot].tolist(),
+                "flight": td.get(FLIGHT)[b, slot].tolist(),
                 **fields,
-                "action": td.get((A, "action"))[b, slot].tolist(),
-                "conflict": nxt.get((A, "conflict"))[b, slot].tolist(),
-                "done": nxt.get((A, "done"))[b, slot, 0].tolist(),
+                "action": td.get(ACTION)[b, slot].tolist(),
+                "done": nxt.get(DONE)[b, slot, 0].tolist(),
             }
-            self._write(f"/step/{scenario}", self._step_schema, t_ns, step)
+            meta = {"preset": preset, "scenario": str(scenario),
+                    **{k: json.dumps(v) for k, v in LAYOUT.items()},
+                    "n_neighbours": str(td.get(NEIGHBOURS).shape[-2])}
+            self._write(self._channel(f"/{preset}/step/{scenario}", self._step_schema, meta), t_ns, step)
+            conflict = [e[_CONFLICT] > 0 for e in step["events"]]
             features = [
                 {
                     "type": "Feature",
-                    "geometry": {"type": "Point", "coordinates": [round(math.degrees(lon), COORDINATE_DECIMALS),
-                                                                  round(math.degrees(lat), COORDINATE_DECIMALS)]},
+                    "geometry": {"type": "Point", "coordinates": [round(math.degrees(row[_LON]), COORDINATE_DECIMALS),
+                                                                  round(math.degrees(row[_LAT]), COORDINATE_DECIMALS)]},
                     "properties": {"flight": f, "action": a, "reward": round(r, 3), "conflict": c},
                 }
-                for (lat, lon), f, a, r, c in zip(local[:, :2].tolist(), step["flight"], step["action"],
-                                                  step["reward"], step["conflict"])
+                for row, f, a, r, c in zip(local.tolist(), step["flight"], step["action"], step["reward"], conflict)
             ]
             geo = {"type": "FeatureCollection", "features": features}
-            self._write(f"/traffic/{scenario}", self._geo_schema, t_ns, {"geojson": json.dumps(geo, separators=(",", ":"))})
+            channel = self._channel(f"/{preset}/traffic/{scenario}", self._geo_schema, {"preset": preset, "scenario": str(scenario)})
+            self._write(channel, t_ns, {"geojson": json.dumps(geo, separators=(",", ":"))})
 
-    def _write(self, topic: str, schema: int, t_ns: int, payload: dict) -> None:
+    def _write(self, channel: int, t_ns: int, payload: dict) -> None:
         data = json.dumps(payload, separators=(",", ":")).encode()
-        self._writer.add_message(self._channel(topic, schema), t_ns, data, t_ns, self._sequence)
+        self._writer.add_message(channel, t_ns, data, t_ns, self._sequence)
         self._sequence += 1
         self._file.flush()  # a finished chunk reaches the disk at once
 
@@ -165,19 +197,19 @@ class RolloutRecorder:
         self.close()
 
 
-def _rounded(values: torch.Tensor, decimals: tuple[int, ...]) -> list:
-    """``values`` as nested lists, its last dimension rounded to ``decimals`` places per
+def _rounded(values: torch.Tensor, places: tuple[int, ...]) -> list:
+    """``values`` as nested lists, its last dimension rounded to ``places`` decimals per
     column (whole numbers as ints). Rounding happens in float64, so a value's repr is as
     short as its decimals."""
-    if not any(decimals):
+    if not any(places):
         return values.round().long().tolist()
-    scale = torch.tensor([10.0**d for d in decimals], dtype=torch.float64)
+    scale = torch.tensor([10.0**d for d in places], dtype=torch.float64)
     return (torch.round(values.double() * scale) / scale).tolist()
 
 
 def read_records(path: str | Path):
-    """(metadata dict, list of (topic, schema name, log time ns, payload dict)) of a file,
-    up to its last complete chunk if the run that wrote it was killed."""
+    """(metadata dict, list of (topic, schema name, log time ns, payload dict, channel
+    metadata)) of a file, up to its last complete chunk if the run that wrote it was killed."""
     metadata, messages = {}, []
     channels, schemas = {}, {}
     with open(path, "rb") as f:
@@ -186,34 +218,42 @@ def read_records(path: str | Path):
                 if isinstance(record, Schema):
                     schemas[record.id] = record.name
                 elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), dict(record.metadata))
                 elif isinstance(record, Metadata) and record.name == "run":
                     metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
                 elif isinstance(record, Message):
-                    topic, schema = channels[record.channel_id]
-                    messages.append((topic, schema, record.log_time, json.loads(record.data)))
+                    topic, schema, channel_meta = channels[record.channel_id]
+                    messages.append((topic, schema, record.log_time, json.loads(record.data), channel_meta))
         except Exception:  # a truncated tail: keep what was complete
             pass
     return metadata, messages
 
 
-def read_steps(path: str | Path) -> dict[int, list[TensorDict]]:
-    """The recorded steps of each scenario as TensorDicts of its aircraft-transitions
-    (one [n] TensorDict per step, in time order), keyed by scenario index."""
-    _, messages = read_records(path)
-    out: dict[int, list[TensorDict]] = {}
-    for topic, schema, _, step in sorted((m for m in messages if m[1] == "torchrl_atc.Step"), key=lambda m: m[2]):
+def read_steps(path: str | Path) -> dict[tuple[str, int], list[TensorDict]]:
+    """The recorded steps of each day as TensorDicts of its aircraft-transitions (one [n]
+    TensorDict per step, in time order), keyed by (preset, scenario index)."""
+    return steps_of(read_records(path)[1])
+
+
+def steps_of(messages: list) -> dict[tuple[str, int], list[TensorDict]]:
+    """:func:`read_steps` of the messages :func:`read_records` returned."""
+    out: dict[tuple[str, int], list[TensorDict]] = {}
+    steps = sorted((m for m in messages if m[1] == "torchrl_atc.Step"), key=lambda m: m[2])
+    for _, _, _, step, meta in steps:
         n = len(step["slot"])
-        out.setdefault(step["scenario"], []).append(TensorDict({
+        layout = {k: json.loads(meta[k]) for k in LAYOUT}
+        width = {k: len(v) for k, v in layout.items()}
+        n_nb = int(meta["n_neighbours"])
+        out.setdefault((meta["preset"], step["scenario"]), []).append(TensorDict({
             "slot": torch.tensor(step["slot"], dtype=torch.int64),
             "flight": torch.tensor(step["flight"], dtype=torch.int64),
-            "local": torch.tensor(step["local"], dtype=torch.float32).reshape(n, 7),
-            "neighbours": torch.tensor(step["neighbours"], dtype=torch.float32).reshape(n, step.get("n_neighbours", 4), 3),
-            "grids": torch.tensor(step["grids"], dtype=torch.float32).reshape(n, 2, 3, 3),
+            "local": torch.tensor(step["local"], dtype=torch.float32).reshape(n, width["local_features"]),
+            "neighbours": torch.tensor(step["neighbours"], dtype=torch.float32).reshape(n, n_nb, width["neighbour_features"]),
+            "grids": torch.tensor(step["grids"], dtype=torch.float32).reshape(n, *layout["grid_shape"]),
             "action": torch.tensor(step["action"], dtype=torch.int64),
             "reward": torch.tensor(step["reward"], dtype=torch.float32),
-            "reward_terms": torch.tensor(step["reward_terms"], dtype=torch.float32).reshape(n, 4),
-            "conflict": torch.tensor(step["conflict"], dtype=torch.bool),
+            "reward_terms": torch.tensor(step["reward_terms"], dtype=torch.float32).reshape(n, width["reward_terms"]),
+            "events": torch.tensor(step["events"], dtype=torch.float32).reshape(n, width["events"]),
             "done": torch.tensor(step["done"], dtype=torch.bool),
             "time_s": torch.full((n,), step["time_s"], dtype=torch.float64),
         }, batch_size=[n]))
@@ -243,7 +283,7 @@ def _maybe_json(value: str):
 def kbsf_transitions(path: str | Path):
     """The recorded transitions as KBSF samples (:class:`~torchrl_atc.objectives.kbsf.Transitions`):
     each aircraft's state at a step, its action and reward, and its state at the next
-    recorded step of its scenario (terminal when it left)."""
+    recorded step of its day (terminal when it left). Days of different presets never pair."""
     from torchrl_atc.modules.kbsf import kbsf_features
     from torchrl_atc.objectives.kbsf import Transitions
 

@@ -14,13 +14,6 @@ from dataclasses import dataclass, field, fields, replace
 
 from torchrl_atc.geodesy import FEET_M
 
-SLOW_DOWN, KEEP, SPEED_UP = 0, 1, 2
-"""The three actions of every aircraft."""
-
-REWARD_TERMS = ("conflict", "congestion", "delay", "fuel")
-"""Order of the reward terms wherever they are kept apart."""
-
-
 @dataclass(frozen=True)
 class RewardWeights:
     """Weights of the four reward terms (α, β, γ, δ in the paper).
@@ -29,7 +22,8 @@ class RewardWeights:
     ``conflict·I[loss of separation during the step] + congestion·I[more than N_c others
     within R_c] + delay_per_km·max(0, scheduled − flown distance)/1 km
     + fuel_per_mps2·(v − v0)²`` with ``v`` the mean ground speed flown during the step and
-    ``v0`` the fuel-optimal speed (m/s), see :attr:`fuel_centre`.
+    ``v0`` the fuel-optimal speed (m/s), see :attr:`fuel_centre`; it is computed in
+    :mod:`torchrl_atc.sim.reward`.
     """
 
     conflict: float = -1000.0

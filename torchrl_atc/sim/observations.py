@@ -1,13 +1,17 @@
 """Per-aircraft observation features of the paper (SI units, float32 at the output).
 
-- local: the aircraft's own state (:data:`LOCAL_FEATURES`);
+- local: the aircraft's own state (:data:`~torchrl_atc.keys.LOCAL_FEATURES`);
 - neighbours: for the N nearest aircraft within the neighbourhood radius, the relative
   distance and relative velocity (as range rate), plus the vertical offset, which decides
-  whether a close pair is a conflict under the vertical rule (:data:`NEIGHBOUR_FEATURES`);
-  missing neighbours read as "at the radius, not closing, same level";
+  whether a close pair is a conflict under the vertical rule
+  (:data:`~torchrl_atc.keys.NEIGHBOUR_FEATURES`); missing neighbours read as "at the
+  radius, not closing, same level";
 - grids: two 3×3 geohash grids (coarse, fine) of aircraft counts, for the deep policies.
 
 KBSF uses local + neighbours ("the KBSF features"); the deep policies add the grids.
+
+Each feature is computed here under its name and laid out in the order of
+:mod:`torchrl_atc.keys`: adding one is its name there and its formula here.
 """
 
 from __future__ import annotations
@@ -17,19 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from torchrl_atc.geodesy import from_unit_vectors
+from torchrl_atc.keys import LOCAL_FEATURES, NEIGHBOUR_FEATURES
 from torchrl_atc.sim.geohash import grid_counts
 from torchrl_atc.sim.proximity import ScenarioTree
-
-LOCAL_FEATURES = (
-    "lat_rad",
-    "lon_rad",
-    "speed_mps",
-    "heading_sin",
-    "heading_cos",
-    "distance_to_go_m",
-    "lateness_s",  # now minus the scheduled time of the current position: > 0 is late
-)
-NEIGHBOUR_FEATURES = ("distance_m", "range_rate_mps", "altitude_diff_m")
 
 
 @dataclass
@@ -78,9 +72,15 @@ def observe(
     v_east = cos_lon * vy - sin_lon * vx
     v_north = cos_lat * vz - sin_lat * (cos_lon * vx + sin_lon * vy)
     speed = np.maximum(np.hypot(v_east, v_north), 1e-9)
-    local = np.empty((len(ids), len(LOCAL_FEATURES)), dtype=np.float32)
-    for column, values in enumerate((lat, lon, kin.speed_mps, v_east / speed, v_north / speed, distance_to_go_m, lateness_s)):
-        local[:, column] = values
+    local = _columns(len(ids), LOCAL_FEATURES, {
+        "lat_rad": lat,
+        "lon_rad": lon,
+        "speed_mps": kin.speed_mps,
+        "heading_sin": v_east / speed,
+        "heading_cos": v_north / speed,
+        "distance_to_go_m": distance_to_go_m,
+        "lateness_s": lateness_s,
+    })
 
     idx, dist = tree.nearest(n_neighbours, neighbourhood_radius_m)
     found = idx >= 0
@@ -89,10 +89,11 @@ def observe(
     rel_vel = kin.velocity_mps[j] - kin.velocity_mps[:, None, :]
     norm = np.maximum(np.sqrt(np.einsum("ikd,ikd->ik", rel_pos, rel_pos)), 1e-9)
     rate = np.einsum("ikd,ikd->ik", rel_pos, rel_vel) / norm
-    neighbours = np.empty((len(ids), n_neighbours, len(NEIGHBOUR_FEATURES)), dtype=np.float32)
-    neighbours[..., 0] = np.where(found, dist, neighbourhood_radius_m)
-    neighbours[..., 1] = np.where(found, rate, 0.0)
-    neighbours[..., 2] = np.where(found, kin.altitude_m[j] - kin.altitude_m[:, None], 0.0)
+    neighbours = _columns((len(ids), n_neighbours), NEIGHBOUR_FEATURES, {
+        "distance_m": np.where(found, dist, neighbourhood_radius_m),
+        "range_rate_mps": np.where(found, rate, 0.0),
+        "altitude_diff_m": np.where(found, kin.altitude_m[j] - kin.altitude_m[:, None], 0.0),
+    })
 
     lat_deg, lon_deg = np.degrees(lat), np.degrees(lon)
     grids = grid_counts(lat_deg, lon_deg, scenario, geohash_precisions)
@@ -104,3 +105,14 @@ def observe(
         neighbours=neighbours,
         grids=grids.astype(np.float32),
     )
+
+
+def _columns(shape, names: tuple[str, ...], values: dict[str, np.ndarray]) -> np.ndarray:
+    """[*shape, len(names)] float32: the computed ``values`` laid out in the order of ``names``."""
+    if set(values) != set(names):
+        raise RuntimeError(f"features computed {sorted(values)} differ from those declared in torchrl_atc.keys "
+                           f"{sorted(names)}: compute each declared feature once")
+    out = np.empty((*np.atleast_1d(shape), len(names)), dtype=np.float32)
+    for column, name in enumerate(names):
+        out[..., column] = values[name]
+    return out

@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from torchrl_atc.sim.config import KEEP, REWARD_TERMS
+from torchrl_atc.keys import ACTIONS, KEEP, REWARD_TERMS
 from torchrl_atc.sim.observations import Observation
 from torchrl_atc.sim.simulator import Simulator
 
@@ -37,7 +37,7 @@ class RolloutSummary:
     conflict_pairs: int
     congested_aircraft_steps: int
     reward_terms: dict[str, float]  # summed over all agents and steps
-    actions: list[int]  # how often each action was chosen (slow down, keep, speed up)
+    actions: list[int]  # how often each action was chosen, in keys.ACTIONS order
     left: int  # aircraft that reached their last point
     truncated: int  # scenarios the horizon cap ended
     unfinished: int  # aircraft still waiting or airborne when the horizon cap ended them
@@ -62,11 +62,11 @@ def rollout(sim: Simulator, shifts_s: np.ndarray, policy: Policy = keep_schedule
     start = time.perf_counter()
     result = sim.reset(shifts_s)
     terms = np.zeros(len(REWARD_TERMS))
-    actions = np.zeros(3, dtype=np.int64)
+    actions = np.zeros(len(ACTIONS), dtype=np.int64)
     n_steps = agent_steps = conflicts = pairs = congested = 0
     while not (result.done | result.truncated).all():
         act = policy(result.observation, sim)
-        actions += np.bincount(act, minlength=3)
+        actions += np.bincount(act, minlength=len(ACTIONS))
         result = sim.step(act)
         tr = result.transition
         n_steps += 1

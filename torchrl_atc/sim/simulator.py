@@ -23,7 +23,9 @@ import numpy as np
 
 from torchrl_atc.data.flightplan import FlightPlans
 from torchrl_atc.geodesy import EARTH_RADIUS_M
-from torchrl_atc.sim.config import KEEP, REWARD_TERMS, SimConfig
+from torchrl_atc.keys import KEEP, N_ACTIONS
+from torchrl_atc.sim import reward
+from torchrl_atc.sim.config import SimConfig
 from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
 from torchrl_atc.sim.observations import Kinematic, Observation, observe
 from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, separation_lost
@@ -40,12 +42,25 @@ class Transition:
 
     ids: np.ndarray  # [A] int64
     reward: np.ndarray  # [A] float64, the sum of the terms
-    terms: np.ndarray  # [A, 4] float64 weighted terms, in REWARD_TERMS order
-    conflict: np.ndarray  # [A] bool, lost separation with someone during the step
-    congested: np.ndarray  # [A] bool, more than N_c others within R_c at the step's end
-    delay_km: np.ndarray  # [A] distance behind the schedule at the step's end
+    terms: np.ndarray  # [A, 4] float64 weighted terms, in keys.REWARD_TERMS order
+    events: np.ndarray  # [A, 4] float64 unweighted events, in keys.EVENTS order
     mean_speed_mps: np.ndarray  # [A] flown during the step
     left: np.ndarray  # [A] bool, reached its last point during the step
+
+    @property
+    def conflict(self) -> np.ndarray:
+        """[A] bool, lost separation with someone during the step."""
+        return self.events[:, 0] > 0
+
+    @property
+    def congested(self) -> np.ndarray:
+        """[A] bool, more than N_c others within R_c at the step's end."""
+        return self.events[:, 1] > 0
+
+    @property
+    def delay_km(self) -> np.ndarray:
+        """[A] distance behind the schedule at the step's end."""
+        return self.events[:, 2]
 
 
 @dataclass
@@ -154,7 +169,7 @@ class Simulator:
         traj = self._fly(present, offset[present])
         conflict, pairs_per_scenario = self._conflicts(present, traj)
         n_a = len(agents)
-        own = self._own_terms(agents, traj.head(n_a))
+        own = self._delay_and_fuel(agents, traj.head(n_a))
 
         self.offset_mps = offset
         self.dist_m[present] = traj.dist_m
@@ -172,14 +187,13 @@ class Simulator:
         congested = np.zeros(n_a, dtype=bool)
         still = ~traj.left[:n_a]
         congested[still] = within_rc[np.searchsorted(self.active_ids, agents[still])] > self.config.congestion_threshold
-        terms = np.stack((conflict[:n_a], congested, *own), axis=-1) * self._weights()
+        events = reward.events(conflict[:n_a], congested, *own)
+        terms = reward.terms(events, reward.weights(self.config.reward))
         transition = Transition(
             ids=agents,
             reward=terms.sum(axis=1),
             terms=terms,
-            conflict=conflict[:n_a],
-            congested=congested,
-            delay_km=own[0],
+            events=events,
             mean_speed_mps=traj.mean_speed_mps[:n_a],
             left=traj.left[:n_a],
         )
@@ -190,10 +204,12 @@ class Simulator:
         """Global reward of the next step for each agent and each of its actions, the
         others keeping their speed: [A, 3], aligned with the current observation's ids.
 
-        "Global" is the summed reward of all agents of the agent's scenario. Only the
-        terms an agent's choice can change are recomputed: its own delay and fuel, the
-        conflict flags of itself and its partners, the congestion flags of itself and of
-        the aircraft near the congestion radius; all vectorised over agents and pairs.
+        "Global" is the summed reward of all agents of the agent's scenario. Only what an
+        agent's choice can change is recomputed: its own delay and fuel, the conflict
+        flags of itself and its partners, the congestion flags of itself and of the
+        aircraft near the congestion radius; all vectorised over agents and pairs. This
+        method finds the pairs whose status a deviation may change (the physics);
+        :mod:`torchrl_atc.sim.reward` turns their changes into rewards.
         """
         cfg = self.config
         agents = self.active_ids
@@ -202,12 +218,12 @@ class Simulator:
         n = len(present)
         sc = self.scenario_of[present]
         trajs = []
-        for action in range(3):
+        for action in range(N_ACTIONS):
             off = self.offset_mps.copy()
             off[agents] = self._offsets_after(np.full(n_a, action), agents)[agents]
             trajs.append(self._fly(present, off[present]))
         keep = trajs[KEEP]
-        w = self._weights()
+        w = reward.weights(cfg.reward)
 
         # conflicts: the keep pairs, then each agent's deviation against the others' keep;
         # a deviation moves an aircraft at most δ·step along its route
@@ -237,44 +253,30 @@ class Simulator:
         in_xy = np.concatenate((in_keep, in_keep))[gsel]
         gy_agent = gy < n_a
 
-        own_keep = self._own_terms(agents, keep.head(n_a))
-        base = (
-            w[0] * flag_keep[:n_a] + w[1] * cong_keep[:n_a] + w[2] * own_keep[0] + w[3] * own_keep[1]
-        )
+        own_keep = self._delay_and_fuel(agents, keep.head(n_a))
+        base = reward.keep_reward(w, flag_keep[:n_a], cong_keep[:n_a], *own_keep)
         total_keep = np.bincount(sc[:n_a], base, self.n_scenarios)
-        out = np.empty((n_a, 3))
+        out = np.empty((n_a, N_ACTIONS))
         for action, traj in enumerate(trajs):
             if action == KEEP:
                 out[:, action] = total_keep[sc[:n_a]]
                 continue
             k_new = self._pair_lost(traj, x, keep, y)
-            own_conf = np.bincount(x, k_new, n_a) > 0
-            partner = (n_conf[y] - kxy + k_new) > 0
-            d_conf = (own_conf.astype(float) - flag_keep[:n_a]) + np.bincount(
-                x, y_agent * (partner.astype(float) - flag_keep[y]), n_a
-            )
+            d_conf = reward.flagged_change(x, y, y_agent, kxy, k_new, n_conf, flag_keep, 0, n_a)
             in_new = up[action][gx] & up[KEEP][gy] & (_chord(end[action][gx], end[KEEP][gy]) <= rc)
-            own_cong = up[action][:n_a] & (np.bincount(gx, in_new, n_a) > cfg.congestion_threshold)
-            partner_cong = up[KEEP][gy] & ((count_keep[gy] - in_xy + in_new) > cfg.congestion_threshold)
-            d_cong = (own_cong.astype(float) - cong_keep[:n_a]) + np.bincount(
-                gx, gy_agent * (partner_cong.astype(float) - cong_keep[gy]), n_a
-            )
-            own = self._own_terms(agents, traj.head(n_a))
-            d_own = w[2] * (own[0] - own_keep[0]) + w[3] * (own[1] - own_keep[1])
-            out[:, action] = total_keep[sc[:n_a]] + w[0] * d_conf + w[1] * d_cong + d_own
+            d_cong = reward.flagged_change(gx, gy, gy_agent, in_xy, in_new, count_keep, cong_keep,
+                                           cfg.congestion_threshold, n_a, up_new=up[action], up_keep=up[KEEP])
+            own = self._delay_and_fuel(agents, traj.head(n_a))
+            out[:, action] = reward.deviation_reward(total_keep[sc[:n_a]], w, d_conf, d_cong, *own, *own_keep)
         return out
 
     # ---------------------------------------------------------------- internals
-    def _weights(self) -> np.ndarray:
-        r = self.config.reward
-        return np.array([r.conflict, r.congestion, r.delay_per_km, r.fuel_per_mps2])
-
     def _offsets_after(self, actions: np.ndarray, agents: np.ndarray) -> np.ndarray:
         if actions.shape != agents.shape:
             raise ValueError(f"expected {agents.shape[0]} actions (one per agent), got shape {actions.shape}")
         if actions.dtype.kind not in "iu":  # a float 1.7 would be truncated to "keep" unseen
             raise ValueError(f"actions must be integers 0, 1 or 2, got dtype {actions.dtype}")
-        if actions.size and (actions.min() < 0 or actions.max() > 2):
+        if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
             raise ValueError("actions must be 0 (slow down), 1 (keep) or 2 (speed up)")
         cfg = self.config
         offset = self.offset_mps.copy()
@@ -354,19 +356,10 @@ class Simulator:
         flag = (np.bincount(i, lost, n) + np.bincount(j, lost, n)) > 0
         return flag, np.bincount(sc[i[lost]], minlength=self.n_scenarios)
 
-    def _own_terms(self, ids: np.ndarray, traj: Trajectory):
-        """Unweighted (km behind schedule at the step's end, (v − v0)² in (m/s)²) of ``ids``,
-        from their state at the step's start and their trajectory ``traj``."""
-        flight = self.flight_of[ids]
-        sched = self.routes.scheduled_distance(flight, traj.t0_s + self.config.step_s)
-        behind_km = np.maximum(sched - traj.dist_m, 0.0) / 1000.0
-        if self.config.reward.fuel_centre == "mean":
-            v0 = self.routes.mean_speed_mps[flight]
-        else:  # the scheduled speed over the stretch flown during the step
-            d0, d1 = self.dist_m[ids], traj.dist_m
-            sched_s = self.routes.scheduled_time(traj.seg, d1) - self.routes.scheduled_time(self.seg[ids], d0)
-            v0 = np.where(sched_s > 0, (d1 - d0) / np.where(sched_s > 0, sched_s, 1.0), traj.mean_speed_mps)
-        return behind_km, (traj.mean_speed_mps - v0) ** 2
+    def _delay_and_fuel(self, ids: np.ndarray, traj: Trajectory):
+        """The own-flight events of ``ids`` over the step ``traj`` (see :func:`reward.delay_and_fuel`)."""
+        return reward.delay_and_fuel(self.routes, self.flight_of[ids], self.dist_m[ids], self.seg[ids], traj,
+                                     self.config.step_s, self.config.reward.fuel_centre)
 
     def _observe(self, unit: np.ndarray | None = None, alt: np.ndarray | None = None):
         """Observation of the active aircraft, and how many others are within R_c of each.
@@ -393,9 +386,7 @@ class Simulator:
             cfg.neighbourhood_radius_m,
             (cfg.geohash_coarse, cfg.geohash_fine),
         )
-        i, j = tree.pairs(cfg.congestion_radius_m)
-        within = np.bincount(i, minlength=len(ids)) + np.bincount(j, minlength=len(ids))
-        return obs, within
+        return obs, reward.others_within(*tree.pairs(cfg.congestion_radius_m), len(ids))
 
     def _result(self, obs: Observation, transition: Transition | None, pairs: np.ndarray) -> StepResult:
         counts = np.bincount(self.scenario_of * 3 + self.status, minlength=3 * self.n_scenarios).reshape(-1, 3)
@@ -420,4 +411,4 @@ def _chord(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a - b, axis=-1) * EARTH_RADIUS_M
 
 
-__all__ = ["Simulator", "StepResult", "Transition", "WAITING", "ACTIVE", "LEFT", "REWARD_TERMS"]
+__all__ = ["Simulator", "StepResult", "Transition", "WAITING", "ACTIVE", "LEFT"]

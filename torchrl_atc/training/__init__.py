@@ -1,1 +1,10 @@
-"""Training loops over ``ATCEnv`` (PPO for the learned methods)."""
+"""The parts of PPO training that recipes share: methods, checkpoints and run folders, metrics.
+
+- :mod:`~torchrl_atc.training.methods`: what differs between the PPO-trained methods
+  (observation transforms, normalisation, networks), their environments, and reloading a
+  trained one;
+- :mod:`~torchrl_atc.training.checkpoint`: the run folder layout and the one save/load;
+- :mod:`~torchrl_atc.training.metrics`: what the loop logs per batch and per training day.
+
+The loop itself is ``recipes/ppo.py``, readable top to bottom.
+"""

@@ -1,29 +1,109 @@
-"""The PPO-trained methods of the paper, as :class:`~torchrl_atc.training.ppo.Method`s.
+"""The PPO-trained methods of the paper: what each brings to the training loop.
 
-Defined here, in the package, so that collector worker processes can import them.
+A :class:`Method` says what differs between shared PPO ("deep MARL"), DD-MARL and the
+ensemble: the observation transforms of its environments, which observation keys get a
+masked ``ObservationNorm``, and its networks (:class:`Models`). The loop itself is
+``recipes/ppo.py``. Defined here, in the package, so that collector worker processes can
+import what they run, and evaluation can rebuild a trained method from its checkpoint.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from functools import partial
+from pathlib import Path
+from typing import Callable
 
-import torch
-from tensordict.nn import TensorDictSequential
-from torchrl.envs import ObservationNorm
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.envs import Compose, ObservationNorm, RewardScaling, Transform, TransformedEnv
 from torchrl.modules import ValueOperator
 
-from torchrl_atc.envs.transforms import OBSERVATION, deep_observation
+from torchrl_atc.envs import ATCEnv
+from torchrl_atc.envs.transforms import deep_observation, masked_observation_norm
+from torchrl_atc.keys import GROUP, LOCAL, N_ACTIONS, NEIGHBOURS, OBSERVATION, REWARD
 from torchrl_atc.modules.ddmarl import IntruderEncoderNet
 from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, ChooseAction, frozen
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.modules.ppo import KEYS, categorical_actor, mlp, shared_actor, shared_critic
-from torchrl_atc.training.ppo import Method, Models
+from torchrl_atc.training import checkpoint
+from torchrl_atc.training.checkpoint import RunDir
 
-A = "aircraft"
-LOCAL, NEIGHBOURS = (A, "local"), (A, "neighbours")
-KBSF_OBSERVATION = (A, "kbsf_observation")
+KBSF_OBSERVATION = (GROUP, "kbsf_observation")
+LOCAL_NORM, NEIGHBOURS_NORM = (GROUP, "local_norm"), (GROUP, "neighbours_norm")
 
 
+@dataclass
+class Models:
+    """The networks of a method: ``policy`` acts in the environment (writes
+    ("aircraft", "action")); ``actor`` is the part PPO trains, whose sampled choice and log
+    probability are under ``action_key``/``log_prob_key`` (the same as the policy's, except
+    for an arbitrator); ``critic`` values each aircraft."""
+
+    policy: TensorDictModuleBase
+    actor: TensorDictModuleBase
+    critic: TensorDictModuleBase
+    action_key: tuple = KEYS["action"]
+    log_prob_key: tuple = KEYS["sample_log_prob"]
+    frozen: dict = field(default_factory=dict)  # sub-policies loaded from checkpoints
+
+
+@dataclass
+class Method:
+    """What a PPO-trained method brings to the training loop."""
+
+    name: str
+    transforms: Callable[[], list[Transform]]  # observation transforms, before normalisation
+    norm_keys: list[tuple]  # (in_key, out_key) of each masked ObservationNorm fitted for it
+    make_models: Callable[[TransformedEnv], Models]
+    fixed_norms: list = field(default_factory=list)  # ObservationNorms that are not fitted here
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """What every environment of one training run shares."""
+
+    source: str | None = None  # the simulator side's default day when None
+    reward: str = "medium"
+    backend: str = "spawn"
+
+
+def make_env(settings: EnvSettings, method: Method, split: str, n: int, seed: int, norms=(), scenarios=None,
+             reward_scale: float | None = None) -> TransformedEnv:
+    """An ``ATCEnv`` of ``n`` scenarios with the method's observation transforms and
+    normalisation; ``reward_scale`` scales the reward for the critic (training only)."""
+    env = TransformedEnv(
+        ATCEnv(settings.source, split=split, scenarios=scenarios, num_scenarios=n, reward=settings.reward,
+               backend=settings.backend, seed=seed),
+        Compose(*method.transforms(), *[t.clone() for t in method.fixed_norms], *[t.clone() for t in norms]),
+    )
+    if reward_scale is not None:
+        env.append_transform(RewardScaling(loc=0.0, scale=reward_scale, in_keys=[REWARD]))
+    return env
+
+
+def fit_norms(settings: EnvSettings, method: Method, n: int, seed: int, steps: int = 100) -> list[ObservationNorm]:
+    """The method's observation norms, fitted on random-policy rollouts of ``n`` training
+    scenarios (statistics over real aircraft only)."""
+    norms = []
+    for key, out_key in method.norm_keys:
+        probe = make_env(settings, method, "train", n, seed, norms)
+        norms.append(masked_observation_norm(probe, steps=steps, key=key, seed=seed, out_key=out_key))
+        probe.close()
+    return norms
+
+
+def load_trained(settings: EnvSettings, method: Method, run: RunDir, split: str, scenarios: list[int], seed: int = 0):
+    """(env, policy) of a method trained into ``run``: its observation norms and trained
+    actor restored from the checkpoint, frozen parts reloaded."""
+    state = checkpoint.load(run.checkpoint)
+    norms = checkpoint.norms_from_state(state["norms"], method.norm_keys)
+    env = make_env(settings, method, split, len(scenarios), seed, norms, scenarios=scenarios)
+    models = method.make_models(env)
+    models.actor.load_state_dict(state["actor"])
+    return env, models.policy
+
+
+# --------------------------------------------------------------- deep MARL
 def _deep_transforms():
     return [deep_observation()]
 
@@ -36,21 +116,19 @@ def _deep_models(env) -> Models:
 
 def deep_marl() -> Method:
     """Shared PPO over local features, neighbours and the two geohash grids."""
-    return Method("ppo", _deep_transforms, [OBSERVATION], _deep_models)
+    return Method("ppo", _deep_transforms, [(OBSERVATION, OBSERVATION)], _deep_models)
 
 
+# ----------------------------------------------------------------- DD-MARL
 def _no_transforms():
     return []
-
-
-LOCAL_NORM, NEIGHBOURS_NORM = (A, "local_norm"), (A, "neighbours_norm")
 
 
 def _ddmarl_models(env) -> Models:
     own = env.observation_spec[LOCAL_NORM].shape[-1]
     intruder = env.observation_spec[NEIGHBOURS_NORM].shape[-1]
     keys = [LOCAL_NORM, NEIGHBOURS_NORM]
-    actor = categorical_actor(IntruderEncoderNet(own, intruder, 3), in_keys=keys)
+    actor = categorical_actor(IntruderEncoderNet(own, intruder, N_ACTIONS), in_keys=keys)
     critic = ValueOperator(IntruderEncoderNet(own, intruder, 1), in_keys=keys, out_keys=[KEYS["value"]])
     return Models(policy=actor, actor=actor, critic=critic)
 
@@ -58,34 +136,51 @@ def _ddmarl_models(env) -> Models:
 def ddmarl() -> Method:
     """Brittain & Wei's shared PPO over the ownship and its nearest intruders (normalised
     copies of the raw features, which stay for logs and evaluation)."""
-    return Method("ddmarl", _no_transforms, [LOCAL, NEIGHBOURS], _ddmarl_models,
-                  norm_out_keys=[LOCAL_NORM, NEIGHBOURS_NORM])
+    return Method("ddmarl", _no_transforms, [(LOCAL, LOCAL_NORM), (NEIGHBOURS, NEIGHBOURS_NORM)], _ddmarl_models)
 
 
+# ---------------------------------------------------------------- ensemble
 def _ensemble_transforms():
     return [deep_observation(), deep_observation(with_grids=False, out_key=KBSF_OBSERVATION)]
 
 
-def _ensemble_models(kbsf_path: str, ppo_checkpoint: str, env) -> Models:
+def _ensemble_models(kbsf_path: str, deep_checkpoint: str, env) -> Models:
     kbsf = frozen(KBSFPolicy.load(kbsf_path, action_key=KBSF_ACTION))
-    state = torch.load(ppo_checkpoint, weights_only=True)
     dim = env.observation_spec[OBSERVATION].shape[-1]
-    deep = categorical_actor(mlp(dim, 3), action_key=DEEP_ACTION, log_prob_key=(A, "deep_log_prob"))
-    deep.load_state_dict(state["actor"])
+    deep = categorical_actor(mlp(dim, N_ACTIONS), action_key=DEEP_ACTION, log_prob_key=(GROUP, "deep_log_prob"))
+    deep.load_state_dict(checkpoint.load(deep_checkpoint)["actor"])
     frozen(deep)
     kbsf_dim = env.observation_spec[KBSF_OBSERVATION].shape[-1]
     arbiter = categorical_actor(mlp(kbsf_dim, 2), in_keys=[KBSF_OBSERVATION], action_key=ARBITER_ACTION,
-                                log_prob_key=(A, "arbiter_log_prob"))
+                                log_prob_key=(GROUP, "arbiter_log_prob"))
     critic = ValueOperator(mlp(kbsf_dim, 1), in_keys=[KBSF_OBSERVATION], out_keys=[KEYS["value"]])
     policy = TensorDictSequential(arbiter, kbsf, deep, ChooseAction())
     return Models(policy=policy, actor=arbiter, critic=critic, action_key=ARBITER_ACTION,
-                  log_prob_key=(A, "arbiter_log_prob"), frozen={"kbsf": kbsf, "deep": deep})
+                  log_prob_key=(GROUP, "arbiter_log_prob"), frozen={"kbsf": kbsf, "deep": deep})
 
 
-def ensemble(kbsf_path: str, ppo_checkpoint: str) -> Method:
-    """The arbitrator over the KBSF features choosing between the two frozen policies."""
-    state = torch.load(ppo_checkpoint, weights_only=True)
-    loc, scale = state["norms"][0]
-    deep_norm = ObservationNorm(loc=loc, scale=scale, in_keys=[OBSERVATION], standard_normal=True)
-    return Method("ensemble", _ensemble_transforms, [KBSF_OBSERVATION],
-                  partial(_ensemble_models, str(kbsf_path), str(ppo_checkpoint)), fixed_norms=[deep_norm])
+def ensemble(kbsf_policy: str | Path, deep_checkpoint: str | Path) -> Method:
+    """The arbitrator over the KBSF features choosing between two frozen policies: KBSF's
+    (``kbsf_policy``, a ``kbsf.pt``) and deep MARL's (``deep_checkpoint``), whose
+    observation norm comes with it."""
+    deep_norm = checkpoint.norms_from_state(checkpoint.load(deep_checkpoint)["norms"], deep_marl().norm_keys)
+    return Method("ensemble", _ensemble_transforms, [(KBSF_OBSERVATION, KBSF_OBSERVATION)],
+                  partial(_ensemble_models, str(kbsf_policy), str(deep_checkpoint)), fixed_norms=deep_norm)
+
+
+PPO_METHODS = ("ppo", "ddmarl", "ensemble")
+"""The methods trained by ``recipes/ppo.py``."""
+
+
+def build(name: str, runs: str | Path, preset: str, kbsf_policy: str | Path | None = None,
+          deep_checkpoint: str | Path | None = None) -> Method:
+    """The method ``name``; the ensemble's sub-policies default to the KBSF and deep MARL
+    runs of the same preset under ``runs``."""
+    if name == "ppo":
+        return deep_marl()
+    if name == "ddmarl":
+        return ddmarl()
+    if name == "ensemble":
+        return ensemble(kbsf_policy or RunDir(runs, "kbsf", preset).policy,
+                        deep_checkpoint or RunDir(runs, "ppo", preset).checkpoint)
+    raise ValueError(f"unknown PPO-trained method {name!r}; choose from {', '.join(PPO_METHODS)}")

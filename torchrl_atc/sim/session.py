@@ -1,20 +1,24 @@
-"""One simulator session: what the server runs for its client, and what ``inproc`` runs directly.
+"""A simulator session: the fixed-size view of a simulator that learning code steps.
 
 The session loads a day, draws scenarios of a split in a seeded order, steps a batch of them
 and lays the aircraft out in padded slots (:class:`~torchrl_atc.sim.slots.SlotMap`). Every
-request takes and returns plain numpy arrays and JSON-able dicts, so the NNG server only
-adds (de)serialisation around it, and ``inproc`` and ``spawn`` give identical results.
+request takes and returns plain numpy arrays and JSON-able dicts, so a server only adds
+(de)serialisation around it (:mod:`torchrl_atc.bridge`), and an environment in this process
+and one across the NNG bridge give identical results.
 
-Array names and shapes (B scenarios, S slots, float32 unless said):
+Array names and shapes (B scenarios, S slots, N neighbours, float32 unless said; feature
+orders as in :mod:`torchrl_atc.keys`):
 
-    reset/step:  local [B,S,7], neighbours [B,S,4,3], grids [B,S,2,3,3], mask [B,S] bool,
-                 flight [B,S] int64 (-1 in empty slots), scenario [B] int64 (index in the
-                 split), time_s [B] float64, done/terminated/truncated [B] bool,
-                 waiting/active/left [B] int64
-    step only:   reward [B,S], reward_terms [B,S,4], conflict [B,S] bool,
-                 agent_done [B,S] bool, agent_terminated [B,S] bool, conflict_pairs [B] int64
-    lookahead:   value [B,S,3] float64 (also as "lookahead" in every reset/step reply
-                 when the session is configured with lookahead=True: one round trip less)
+    reset/step:  local [B,S,len(LOCAL_FEATURES)], neighbours [B,S,N,len(NEIGHBOUR_FEATURES)],
+                 grids [B,S,*GRID_SHAPE], mask [B,S] bool, flight [B,S] int64 (-1 in empty
+                 slots), scenario [B] int64 (index in the split), time_s [B] float64,
+                 done/terminated/truncated [B] bool, waiting/active/left [B] int64
+    step only:   reward [B,S], reward_terms [B,S,len(REWARD_TERMS)], events
+                 [B,S,len(EVENTS)], agent_done [B,S] bool, agent_terminated [B,S] bool,
+                 conflict_pairs [B] int64
+    lookahead:   value [B,S,N_ACTIONS] float64 (also as "lookahead" in every reset/step
+                 reply when the session is configured with lookahead=True: one round trip
+                 less)
 """
 
 from __future__ import annotations
@@ -23,17 +27,20 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
-from torchrl_atc.data import ScenarioSet, load_source
-from torchrl_atc.sim import LOCAL_FEATURES, NEIGHBOUR_FEATURES, REWARD_TERMS, SimConfig, Simulator
+from torchrl_atc.data import ScenarioSet, default_source, load_source
+from torchrl_atc.keys import EVENTS, GRID_SHAPE, LOCAL_FEATURES, N_ACTIONS, NEIGHBOUR_FEATURES, REWARD_TERMS
+from torchrl_atc.sim.config import SimConfig
+from torchrl_atc.sim.simulator import Simulator
 from torchrl_atc.sim.slots import SlotMap, slots_needed
 
 
 @dataclass(frozen=True)
 class SessionConfig:
-    """What a client asks a session for (all JSON-able)."""
+    """What a client asks a session for (all JSON-able). Paths are the session's side's:
+    a server resolves the data directory and the default source on its own machine."""
 
-    source: str = "elsa"
-    data_dir: str | None = None
+    source: str | None = None  # default: elsa when its file is in the data dir, else so6:italy
+    data_dir: str | None = None  # default: the session side's $TORCHRL_ATC_DATA or user cache
     split: str = "train"
     scenarios: list[int] | None = None  # indices into the split; default all of it
     batch: int = 1  # scenarios stepped at once
@@ -52,7 +59,7 @@ class SessionConfig:
         return cls(**values)
 
 
-class SimService:
+class Session:
     """A simulator session (no global state: a process may hold many)."""
 
     def __init__(self):
@@ -72,7 +79,7 @@ class SimService:
         if bad:
             raise ValueError(f"unknown simulator options {sorted(bad)}; known: {sorted(sim_fields)}")
         sim_config = replace(SimConfig(), **cfg.options).with_reward(cfg.reward)
-        plans = load_source(cfg.source, cfg.data_dir)
+        plans = load_source(cfg.source or default_source(cfg.data_dir), cfg.data_dir)
         scenarios = ScenarioSet.of_split(plans, cfg.split)
         pool = np.arange(len(scenarios)) if cfg.scenarios is None else np.asarray(cfg.scenarios, dtype=np.int64)
         if len(pool) == 0 or pool.min() < 0 or pool.max() >= len(scenarios):
@@ -95,7 +102,9 @@ class SimService:
             "local_features": list(LOCAL_FEATURES),
             "neighbour_features": list(NEIGHBOUR_FEATURES),
             "n_neighbours": sim_config.n_neighbours,
+            "grid_shape": list(GRID_SHAPE),
             "reward_terms": list(REWARD_TERMS),
+            "events": list(EVENTS),
             "sim_config": asdict(sim_config),
         }
 
@@ -145,17 +154,17 @@ class SimService:
         shape = (self.config.batch, self.n_slots)
         reward = np.zeros(shape, dtype=np.float32)
         terms = np.zeros((*shape, len(REWARD_TERMS)), dtype=np.float32)
-        conflict = np.zeros(shape, dtype=bool)
+        events = np.zeros((*shape, len(EVENTS)), dtype=np.float32)
         terminated = np.zeros(shape, dtype=bool)
         reward[scenario, slots] = tr.reward
         terms[scenario, slots] = tr.terms
-        conflict[scenario, slots] = tr.conflict
+        events[scenario, slots] = tr.events
         terminated[scenario, slots] = tr.left
         agent_done = terminated.copy()
         agent_done[scenario, slots] |= result.truncated[scenario]
         self._result = result
         out.update(
-            reward=reward, reward_terms=terms, conflict=conflict, agent_done=agent_done,
+            reward=reward, reward_terms=terms, events=events, agent_done=agent_done,
             agent_terminated=terminated, conflict_pairs=result.conflict_pairs,
         )
         return out
@@ -165,7 +174,7 @@ class SimService:
         if self._result is None:
             raise RuntimeError("send RESET before LOOKAHEAD")
         obs = self._result.observation
-        value = np.zeros((self.config.batch, self.n_slots, 3))
+        value = np.zeros((self.config.batch, self.n_slots, N_ACTIONS))
         value[obs.scenario, self.slot_map.slot_of[obs.ids]] = self.sim.lookahead()
         return {"value": value}
 
@@ -197,7 +206,7 @@ class SimService:
         flight[where] = obs.flight
         extra = {}
         if self.config.lookahead:
-            extra["lookahead"] = np.zeros((*shape, 3))
+            extra["lookahead"] = np.zeros((*shape, N_ACTIONS))
             extra["lookahead"][where] = self.sim.lookahead()
         return extra | {
             "local": local, "neighbours": neighbours, "grids": grids, "mask": mask, "flight": flight,

@@ -1,0 +1,115 @@
+"""The methods that evaluation compares, by name: how to fly each one on held-out scenarios.
+
+Each entry builds the environment a method needs and its policy for a :class:`Target` (a
+reward preset, scenarios of a split, and the folder of training runs). Trained methods are
+read from their runs as the recipes write them (:class:`~torchrl_atc.training.checkpoint.RunDir`):
+``kbsf/<preset>/kbsf.pt`` and ``<ppo|ddmarl|ensemble>/<preset>/checkpoint.pt``. A new policy
+is one entry here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
+
+from torchrl_atc.envs import ATCEnv
+from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
+from torchrl_atc.training.checkpoint import RunDir
+
+
+@dataclass(frozen=True)
+class Target:
+    """Where a method is evaluated."""
+
+    preset: str  # reward preset
+    split: str
+    scenarios: tuple[int, ...]  # indices into the split, flown at once
+    runs: Path  # where the training recipes wrote their runs
+    source: str | None = None  # the simulator side's default day when None
+
+    def env(self, lookahead: bool = False) -> ATCEnv:
+        """A plain environment over the target's scenarios."""
+        return ATCEnv(self.source, split=self.split, scenarios=list(self.scenarios), num_scenarios=len(self.scenarios),
+                      reward=self.preset, backend="spawn", lookahead=lookahead)
+
+    def run(self, method: str) -> RunDir:
+        return RunDir(self.runs, method, self.preset)
+
+
+def _constant(action: int):
+    def build(target: Target):
+        from torchrl_atc.modules.reference import ConstantAction
+
+        return target.env(), ConstantAction(action)
+    return build
+
+
+def _baseline(target: Target):
+    from torchrl_atc.modules.reference import ScheduledBaseline
+
+    return target.env(), ScheduledBaseline()
+
+
+def _local_search(target: Target):
+    from torchrl_atc.modules.reference import LocalSearch
+
+    return target.env(lookahead=True), LocalSearch()
+
+
+def _kbsf(target: Target):
+    from torchrl_atc.modules.kbsf import KBSFPolicy
+
+    return target.env(), KBSFPolicy.load(target.run("kbsf").policy)
+
+
+def _ppo_trained(name: str):
+    def build(target: Target):
+        from torchrl_atc.training import methods
+
+        method = methods.build(name, target.runs, target.preset)
+        settings = methods.EnvSettings(source=target.source, reward=target.preset)
+        return methods.load_trained(settings, method, target.run(name), target.split, list(target.scenarios))
+    return build
+
+
+METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
+    "baseline": _baseline,
+    "local_search": _local_search,
+    "speed_up": _constant(SPEED_UP),
+    "slow_down": _constant(SLOW_DOWN),
+    "kbsf": _kbsf,
+    "ppo": _ppo_trained("ppo"),
+    "ddmarl": _ppo_trained("ddmarl"),
+    "ensemble": _ppo_trained("ensemble"),
+}
+"""name → (target → (environment, policy))."""
+
+PAPER_METHODS = ("baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble")
+"""The paper's table, in its order: what ``torchrl-atc evaluate`` and ``recipes/paper.py`` fly."""
+
+
+def run_files(method: str, runs: Path, preset: str) -> list[Path]:
+    """The files of training runs a method needs to be evaluated (none for untrained ones)."""
+    if method == "kbsf":
+        return [RunDir(runs, "kbsf", preset).policy]
+    if method == "ensemble":
+        return [RunDir(runs, m, preset).checkpoint for m in ("ensemble", "ppo")] + [RunDir(runs, "kbsf", preset).policy]
+    if method in ("ppo", "ddmarl"):
+        return [RunDir(runs, method, preset).checkpoint]
+    return []
+
+
+def check(methods: list[str], presets: list[str], runs: Path) -> None:
+    """Raise one error naming every unknown method and every missing run file, before
+    anything is flown."""
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown methods {', '.join(unknown)}; choose from {', '.join(METHODS)}")
+    missing = sorted({str(p) for m in methods for preset in presets for p in run_files(m, Path(runs), preset)
+                      if not p.is_file()})
+    if missing:
+        raise FileNotFoundError(f"missing trained runs under {runs} (run the recipes first): {', '.join(missing)}")

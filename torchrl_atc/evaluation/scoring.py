@@ -1,0 +1,43 @@
+"""The figures of one method from its day scores, as the paper reports them (and a few more)."""
+
+from __future__ import annotations
+
+import math
+
+from torchrl_atc.evaluation.days import DayScores
+from torchrl_atc.keys import ACTIONS, REWARD_TERMS
+from torchrl_atc.modules.ensemble import SUBPOLICIES
+
+
+def score(scores: DayScores, n_flights: int) -> dict:
+    """The reward per aircraft-agent (mean and standard error over the scenarios, and each
+    scenario's), the action distribution, the ATC figures behind the reward (losses of
+    separation and congestion events in aircraft-steps per day, mean lateness, terms per
+    aircraft), an ensemble's arbitration shares, and the Brittain & Wei conflict-only score
+    (−1 per aircraft-step in loss of separation, per aircraft)."""
+    per_aircraft = scores.per_aircraft(n_flights)
+    n = len(per_aircraft)
+    actions = scores.actions.sum(0).double()
+    conflicts = scores.event("conflict")
+    out = {
+        "reward_per_aircraft": per_aircraft.mean().item(),
+        "stderr": (per_aircraft.std().item() / math.sqrt(n)) if n > 1 else 0.0,
+        "per_scenario": per_aircraft.tolist(),
+        "actions": dict(zip(ACTIONS, (actions / actions.sum()).tolist())),
+        "losses_of_separation": conflicts.mean().item(),
+        "congestion_events": scores.event("congested").mean().item(),
+        "mean_lateness_min": (scores.lateness_s.sum() / scores.aircraft_steps.sum()).item() / 60.0,
+        "terms_per_aircraft": dict(zip(REWARD_TERMS, (scores.reward_terms.mean(0) / n_flights).tolist())),
+        "conflict_only_reward_per_aircraft": (-conflicts / n_flights).mean().item(),
+    }
+    if scores.arbitration is not None:
+        shares = scores.arbitration.sum(0).double()
+        out["arbitration"] = dict(zip(SUBPOLICIES, (shares / shares.sum()).tolist()))
+    return out
+
+
+def add_gains(table: dict) -> None:
+    """Each row's gain over the ``"baseline"`` row in percent, as the paper reports it."""
+    base = table["baseline"]["reward_per_aircraft"]
+    for row in table.values():
+        row["gain_over_baseline_percent"] = 100 * (row["reward_per_aircraft"] - base) / abs(base)

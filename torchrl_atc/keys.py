@@ -1,0 +1,66 @@
+"""The contract between the layers: names, keys and layout sizes, defined once (imports nothing).
+
+Every layer reads these instead of spelling a name or an index itself: the simulator builds
+its observation in :data:`LOCAL_FEATURES` / :data:`NEIGHBOUR_FEATURES` order, the
+environment declares its specs from them, and evaluation, recording and the tests find a
+feature by its name. Adding a feature is adding its name here and computing it in
+:mod:`torchrl_atc.sim.observations`; everything else follows.
+
+Units: every feature and event name ends with its unit (``_m``, ``_km``, ``_s``, ``_mps``,
+``_mps2`` for (m/s)², ``_rad``), or with ``_sin`` / ``_cos`` for a ratio without one; a
+name without a suffix is a count or a flag (0/1).
+"""
+
+GROUP = "aircraft"
+"""The TensorDict group of per-aircraft entries (TorchRL's multi-agent convention)."""
+
+# ----------------------------------------------------------------- actions
+ACTIONS = ("slow_down", "keep", "speed_up")
+"""What each action index does to an aircraft's speed: −δ, 0, +δ."""
+SLOW_DOWN, KEEP, SPEED_UP = range(len(ACTIONS))
+N_ACTIONS = len(ACTIONS)
+
+# ------------------------------------------------------------ observations
+LOCAL_FEATURES = (
+    "lat_rad",
+    "lon_rad",
+    "speed_mps",
+    "heading_sin",  # heading as the sine and cosine of its angle from north, clockwise
+    "heading_cos",
+    "distance_to_go_m",
+    "lateness_s",  # now minus the scheduled time of the current position: > 0 is late
+)
+"""The aircraft's own state, one value each."""
+NEIGHBOUR_FEATURES = ("distance_m", "range_rate_mps", "altitude_diff_m")
+"""Per observed neighbour (the N nearest within the neighbourhood radius; N is a simulator
+setting, ``SimConfig.n_neighbours``)."""
+GRIDS = ("coarse", "fine")
+"""The geohash grids of aircraft counts around each aircraft, each GRID_SIDE × GRID_SIDE."""
+GRID_SIDE = 3
+GRID_SHAPE = (len(GRIDS), GRID_SIDE, GRID_SIDE)
+
+# ------------------------------------------------------------------ reward
+REWARD_TERMS = ("conflict", "congestion", "delay", "fuel")
+"""The reward's terms, in the order they are kept apart; each is its weight times the event
+of the same position in :data:`EVENTS`."""
+EVENTS = ("conflict", "congested", "delay_km", "fuel_mps2")
+"""What happened to an aircraft in a step, unweighted: lost separation (flag), more than
+N_c others within R_c at the step's end (flag), distance behind schedule at the step's
+end (km), squared deviation of its mean speed from the fuel-optimal one ((m/s)²)."""
+
+# ------------------------------------------------------------- TensorDict keys
+LOCAL = (GROUP, "local")  # [..., len(LOCAL_FEATURES)]
+NEIGHBOURS = (GROUP, "neighbours")  # [..., N, len(NEIGHBOUR_FEATURES)]
+GRID_COUNTS = (GROUP, "grids")  # [..., *GRID_SHAPE]
+MASK = (GROUP, "mask")  # True where a slot holds an airborne aircraft
+FLIGHT = (GROUP, "flight")  # the slot's flight index in the day, -1 if empty
+LOOKAHEAD = (GROUP, "lookahead")  # [..., N_ACTIONS] global next-step reward per action
+ACTION = (GROUP, "action")
+REWARD = (GROUP, "reward")  # [..., 1]
+REWARD_TERM_VALUES = (GROUP, "reward_terms")  # [..., len(REWARD_TERMS)], weighted
+EVENT_VALUES = (GROUP, "events")  # [..., len(EVENTS)], unweighted
+DONE = (GROUP, "done")
+TERMINATED = (GROUP, "terminated")
+OBSERVATION = (GROUP, "observation")  # the flat vector that deep policies read
+
+LOCAL_SIZE, NEIGHBOUR_SIZE = len(LOCAL_FEATURES), len(NEIGHBOUR_FEATURES)

@@ -1,0 +1,109 @@
+"""Where a training run keeps its files, and the one way they are written and read.
+
+A run of one method on one reward preset lives in ``<root>/<method>/<preset>/``
+(:class:`RunDir`): ``checkpoint.pt`` for the PPO-trained methods, ``kbsf.pt`` and
+``grid.json`` for KBSF, ``summary.json``, and TorchRL's logger output under ``<method>/``.
+Recipes write there, and evaluation, the ensemble and the training curves read from there
+through the same object, so the layout is defined here only.
+
+Every file is tensors and plain values (``torch.load(weights_only=True)``), written
+atomically: a run killed mid-write leaves the previous file, never half of one.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.envs import ObservationNorm
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """The folder of one training run: ``<root>/<method>/<preset>/``."""
+
+    root: Path
+    method: str
+    preset: str
+
+    def __post_init__(self):
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def path(self) -> Path:
+        return self.root / self.method / self.preset
+
+    @property
+    def checkpoint(self) -> Path:
+        """A PPO-trained method's models, optimiser, observation norms and counters."""
+        return self.path / "checkpoint.pt"
+
+    @property
+    def policy(self) -> Path:
+        """KBSF's fitted policy (:class:`~torchrl_atc.modules.kbsf.KBSFPolicy` state)."""
+        return self.path / "kbsf.pt"
+
+    @property
+    def grid(self) -> Path:
+        """KBSF's kernel-width search: each width's validation score."""
+        return self.path / "grid.json"
+
+    @property
+    def summary(self) -> Path:
+        return self.path / "summary.json"
+
+    def create(self) -> "RunDir":
+        self.path.mkdir(parents=True, exist_ok=True)
+        return self
+
+    def logger(self, kind: str = "csv"):
+        """A TorchRL logger writing under this run (``csv``, ``tensorboard``, ``wandb``...,
+        whatever :func:`torchrl.record.loggers.get_logger` takes)."""
+        from torchrl.record.loggers import get_logger
+
+        return get_logger(kind, logger_name=str(self.path), experiment_name=self.method)
+
+    def scalars(self, name: str) -> np.ndarray | None:
+        """[n, 2] (step, value) rows that the CSV logger wrote for ``name``, or None."""
+        path = self.path / self.method / "scalars" / f"{name}.csv"
+        return np.loadtxt(path, delimiter=",", ndmin=2) if path.exists() else None
+
+    def write_summary(self, summary: dict) -> None:
+        self.summary.write_text(json.dumps(summary, indent=2))
+
+
+def save(state: dict, path: str | Path) -> None:
+    """Write ``state`` (tensors and plain values only) to ``path`` atomically."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def load(path: str | Path) -> dict:
+    """A state written by :func:`save` (nothing is unpickled but tensors and plain values)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}: train the method first (its recipe writes it there)")
+    return torch.load(path, weights_only=True)
+
+
+def norms_state(norms: list[ObservationNorm]) -> list[dict]:
+    """The observation norms of a run as transform state dicts, for :func:`save`."""
+    return [norm.state_dict() for norm in norms]
+
+
+def norms_from_state(states: list[dict], keys: list[tuple]) -> list[ObservationNorm]:
+    """The observation norms :func:`norms_state` saved, on ``(in_key, out_key)`` pairs."""
+    if len(states) != len(keys):
+        raise ValueError(f"the checkpoint has {len(states)} observation norms, the method needs {len(keys)}")
+    norms = []
+    for state, (in_key, out_key) in zip(states, keys):
+        norm = ObservationNorm(loc=state["loc"].clone(), scale=state["scale"].clone(), in_keys=[in_key],
+                               out_keys=[out_key], standard_normal=True)
+        norm.load_state_dict(state)
+        norms.append(norm)
+    return norms
