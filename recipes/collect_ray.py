@@ -17,32 +17,33 @@ Needs the optional extra: ``pip install -e '.[ray]'``.
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from functools import partial
 
+from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
+from torchrl_atc.keys import MASK, REWARD
 
 
-def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--servers", default=None, help="comma-separated tcp:// addresses (default: start local ones)")
-    p.add_argument("--workers", type=int, default=2, help="local servers and collector workers to start")
-    p.add_argument("--first-port", type=int, default=47_510)
-    p.add_argument("--source", default=None, help="traffic source (default: elsa if present, else so6:italy)")
-    p.add_argument("--split", default="train")
-    p.add_argument("--frames", type=int, default=200, help="total environment steps to collect")
-    p.add_argument("--frames-per-batch", type=int, default=50)
-    p.add_argument("--ray-address", default=None, help="an existing Ray cluster ('auto'); default: a local one")
-    return p.parse_args(argv)
+@dataclass
+class Config:
+    servers: list[str] = option([], "comma-separated tcp:// addresses (default: start local ones)")
+    workers: int = option(2, "local servers and collector workers to start")
+    first_port: int = option(47_510, "port of the first local server")
+    source: str | None = option(None, "traffic (default: elsa when its file is in the data dir, else so6:italy)")
+    split: str = option("train", "scenario split")
+    frames: int = option(200, "total environment steps to collect")
+    frames_per_batch: int = option(50, "environment steps per batch")
+    ray_address: str | None = option(None, "an existing Ray cluster ('auto'; default: a local one)")
 
 
 def start_local_servers(n: int, first_port: int) -> tuple[list[str], list[subprocess.Popen]]:
     urls = [f"tcp://127.0.0.1:{first_port + i}" for i in range(n)]
     procs = [
-        subprocess.Popen([sys.executable, "-m", "torchrl_atc", "sim", "serve", "--listen", url],
+        subprocess.Popen([sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url],
                          stderr=subprocess.DEVNULL)
         for url in urls
     ]
@@ -57,10 +58,10 @@ def main(argv=None) -> int:
     import ray
     from torchrl.collectors import Collector
 
-    args = parse_args(argv)
+    args = parse(Config, argv, __doc__)
     procs = []
     if args.servers:
-        urls = args.servers.split(",")
+        urls = args.servers
     else:
         urls, procs = start_local_servers(args.workers, args.first_port)
     try:
@@ -78,8 +79,8 @@ def main(argv=None) -> int:
         steps = aircraft_steps = 0
         for batch in collector:
             steps += batch.numel()
-            aircraft_steps += int(batch.get(("aircraft", "mask")).sum())
-            reward = batch.get(("next", "aircraft", "reward")).sum().item()
+            aircraft_steps += int(batch.get(MASK).sum())
+            reward = batch.get(("next", *REWARD)).sum().item()
             print(f"batch of {batch.numel()} steps, {aircraft_steps} aircraft-steps so far, reward {reward:.0f}")
         seconds = time.perf_counter() - start
         collector.shutdown()

@@ -1,12 +1,21 @@
-"""Test configuration: the real data is read from ``../shared/data`` unless the user says otherwise."""
+"""Test configuration.
+
+The real data is read from ``../shared/data`` unless ``$TORCHRL_ATC_DATA`` says otherwise;
+tests of the environment, the bridge and the training loop's mechanics run on a small
+synthetic day instead (:func:`synthetic_day`), so they need no data directory. The recipes
+are scripts, imported as TorchRL's sota-implementations import their siblings: from their
+folder on ``sys.path``.
+"""
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("TORCHRL_ATC_DATA", str((REPO.parent / "shared" / "data").resolve()))
+sys.path.insert(0, str(REPO / "recipes"))
 
 
 @pytest.fixture(scope="session")
@@ -17,42 +26,24 @@ def data_dir() -> Path:
     return path
 
 
-def load_recipe(name: str):
-    """A recipe script as a module (recipes are scripts, not a package)."""
-    import importlib.util
-    import sys
+@pytest.fixture(scope="session")
+def synthetic_day(tmp_path_factory) -> str:
+    """A source spec (an ELSA M1 file) of 80 crossing flights over 6 hours (synthetic.crossing_day)."""
+    from synthetic import crossing_day, write_m1
 
-    spec = importlib.util.spec_from_file_location(f"recipe_{name}", REPO / "recipes" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return write_m1(crossing_day(), tmp_path_factory.mktemp("day") / "crossing.dat")
 
 
 @pytest.fixture(scope="session")
-def trained(tmp_path_factory):
-    """Quick runs of the recipes, laid out as they write logs/: kbsf/, ppo/, ensemble/."""
-    root = tmp_path_factory.mktemp("trained")
-    summaries = {
-        "kbsf": load_recipe("kbsf").main(["--quick", "--out", str(root / "kbsf")]),
-        "ppo": load_recipe("ppo").main(["--quick", "--out", str(root / "ppo")]),
-    }
-    summaries["ensemble"] = load_recipe("ensemble").main([
-        "--quick", "--kbsf", str(root / "kbsf" / "medium" / "kbsf.pt"),
-        "--deep", str(root / "ppo" / "medium" / "checkpoint.pt"), "--out", str(root / "ensemble"),
-    ])
-    return root, summaries
+def trained(tmp_path_factory, data_dir):
+    """Quick runs of the recipes on the real day, laid out as they write logs/: kbsf/,
+    ppo/, ensemble/ (the runs folder, the summaries)."""
+    import kbsf
+    import ppo
 
-
-@pytest.fixture(scope="session")
-def quick_run(trained):
-    """(the ppo recipe, its output folder, its summary)."""
-    root, summaries = trained
-    return load_recipe("ppo"), root / "ppo", summaries["ppo"]
-
-
-@pytest.fixture(scope="session")
-def quick_ensemble(trained):
-    """(the KBSF policy, the deep MARL checkpoint, the ensemble's summary)."""
-    root, summaries = trained
-    return root / "kbsf" / "medium" / "kbsf.pt", root / "ppo" / "medium" / "checkpoint.pt", summaries["ensemble"]
+    runs = tmp_path_factory.mktemp("runs")
+    quick = dict(runs=str(runs), source="elsa")
+    summaries = {"kbsf": kbsf.fit(kbsf.Config(**quick, **kbsf.QUICK))}
+    for method in ("ppo", "ensemble"):
+        summaries[method] = ppo.train(ppo.Config(method=method, **quick, **ppo.QUICK))
+    return runs, summaries

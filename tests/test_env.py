@@ -4,6 +4,7 @@ import pickle
 import subprocess
 import sys
 import time
+from functools import partial
 
 import pytest
 import torch
@@ -13,26 +14,34 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_atc.bridge import RemoteError, ServerUnavailable
 from torchrl_atc.envs import ATCEnv
+from torchrl_atc.keys import EVENTS, FLIGHT, GROUP, LOCAL_FEATURES, MASK, REWARD_TERMS, SPEED_UP
 from torchrl_atc.sim.slots import SlotsExhaustedError
 
-A = "aircraft"
+A = GROUP
 
 
-def make_env(**kw):
+def _env(day, **kw):
     kw.setdefault("split", "test")
     kw.setdefault("backend", "inproc")
-    return ATCEnv("elsa", **kw)
+    return ATCEnv(day, **kw)
 
 
-def spawn_env():
-    """Module-level, so that worker processes (spawn start method) can pickle it."""
-    return ATCEnv("elsa", split="test", backend="spawn")
+@pytest.fixture
+def make_env(synthetic_day):
+    """ATCEnv over the synthetic day: test split and in-process unless told otherwise."""
+    return partial(_env, synthetic_day)
+
+
+@pytest.fixture
+def spawn_env(synthetic_day):
+    """An env factory that worker processes (spawn start method) can unpickle."""
+    return partial(ATCEnv, synthetic_day, split="test", backend="spawn")
 
 
 @pytest.fixture
 def server_url(tmp_path):
     url = f"ipc://{tmp_path}/sim.sock"
-    proc = subprocess.Popen([sys.executable, "-m", "torchrl_atc", "sim", "serve", "--listen", url],
+    proc = subprocess.Popen([sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url],
                             stderr=subprocess.DEVNULL)
     yield url
     proc.terminate()
@@ -40,12 +49,14 @@ def server_url(tmp_path):
 
 
 @pytest.mark.parametrize("backend", ["inproc", "spawn", "connect"])
-def test_specs_hold_on_every_backend(backend, request):
+def test_specs_hold_on_every_backend(backend, request, make_env):
     url = request.getfixturevalue("server_url") if backend == "connect" else None
     env = make_env(backend=backend, url=url, num_scenarios=2)
     try:
         check_env_specs(env)
-        assert env.n_slots >= 75  # the day's peak fits
+        td = env.reset()
+        assert td[A, "local"].shape[-1] == len(LOCAL_FEATURES) and env.layout["source"].endswith("crossing.dat")
+        assert env.full_done_spec[A, "done"].shape == (2, env.n_slots, 1)
     finally:
         env.close()
 
@@ -56,7 +67,7 @@ def _rollout(env, steps=60, seed=5):
     return env.rollout(steps, break_when_any_done=False)
 
 
-def test_same_seed_gives_bit_identical_rollouts_inproc_and_spawn():
+def test_same_seed_gives_bit_identical_rollouts_inproc_and_spawn(make_env):
     inproc, spawn = make_env(num_scenarios=2), make_env(backend="spawn", num_scenarios=2)
     try:
         a, b = _rollout(inproc), _rollout(spawn)
@@ -68,9 +79,9 @@ def test_same_seed_gives_bit_identical_rollouts_inproc_and_spawn():
         spawn.close()
 
 
-def test_a_slot_never_carries_two_aircraft_and_padding_is_zero():
-    env = make_env(num_scenarios=2, sim_options={"max_steps": 400})
-    td = _rollout(env, steps=200)
+def test_a_slot_never_carries_two_aircraft_and_padding_is_zero(make_env):
+    env = make_env(num_scenarios=2)
+    td = _rollout(env, steps=200)  # each row flies more than one day
     mask, flight = td[A, "mask"], td[A, "flight"]
     nxt = td["next", A]
     done = nxt["done"].squeeze(-1)
@@ -96,8 +107,8 @@ def _fly_until_error(env, steps=200):
         td = env.rand_step(td)["next"]
 
 
-def test_too_few_slots_is_a_clear_error():
-    # the morning fills 5 slots within a few steps: an error, never a dropped aircraft
+def test_too_few_slots_is_a_clear_error(make_env):
+    # the day fills 5 slots within a few hours: an error, never a dropped aircraft
     with pytest.raises(SlotsExhaustedError, match="needs .* aircraft slots but has 5"):
         _fly_until_error(make_env(slots=5))
     env = make_env(backend="spawn", slots=5)
@@ -108,10 +119,10 @@ def test_too_few_slots_is_a_clear_error():
         env.close()
 
 
-def test_partial_reset_restarts_only_the_chosen_scenario():
+def test_partial_reset_restarts_only_the_chosen_scenario(make_env):
     env = make_env(num_scenarios=2)
     td = env.reset()
-    for _ in range(120):  # into the busy part of the day
+    for _ in range(40):  # into the busy part of the day
         td = env.rand_step(td)["next"]
     before = td.clone()
     after = env.reset(td.set("_reset", torch.tensor([[True], [False]])))
@@ -122,11 +133,11 @@ def test_partial_reset_restarts_only_the_chosen_scenario():
     nxt = env.rand_step(after)["next"]
     assert nxt["time_s"][1] == before["time_s"][1] + 240.0
     kept = before[A, "mask"][1] & nxt[A, "mask"][1]
-    assert kept.sum() > 10 and torch.equal(nxt[A, "flight"][1][kept], before[A, "flight"][1][kept])
+    assert kept.sum() >= 2 and torch.equal(nxt[A, "flight"][1][kept], before[A, "flight"][1][kept])
     env.close()
 
 
-def test_horizon_cap_truncates_and_auto_reset_starts_a_new_day():
+def test_horizon_cap_truncates_and_auto_reset_starts_a_new_day(make_env):
     env = make_env(sim_options={"max_steps": 3})
     td = env.reset()
     for _ in range(3):
@@ -139,11 +150,11 @@ def test_horizon_cap_truncates_and_auto_reset_starts_a_new_day():
     env.close()
 
 
-def test_lookahead_is_observed_when_asked():
+def test_lookahead_is_observed_when_asked(make_env):
     env = make_env(lookahead=True)
     check_env_specs(env)
     td = env.reset()
-    for _ in range(100):
+    for _ in range(40):
         td = env.rand_step(td)["next"]
     value, mask = td[A, "lookahead"][0], td[A, "mask"][0]
     keep = value[mask][:, 1]
@@ -153,7 +164,7 @@ def test_lookahead_is_observed_when_asked():
     env.close()
 
 
-def test_torchrl_transforms():
+def test_torchrl_transforms(make_env):
     env = TransformedEnv(
         make_env(),
         RewardSum(in_keys=[(A, "reward")], out_keys=[(A, "episode_reward")], reset_keys=["_reset"]),
@@ -171,7 +182,7 @@ def test_torchrl_transforms():
     vn.close()
 
 
-def test_serial_and_parallel_env_with_spawned_servers():
+def test_serial_and_parallel_env_with_spawned_servers(spawn_env):
     serial = SerialEnv(2, spawn_env)
     check_env_specs(serial)
     serial.close()
@@ -184,14 +195,14 @@ def test_serial_and_parallel_env_with_spawned_servers():
         parallel.close()
 
 
-def test_an_env_is_never_pickled():
+def test_an_env_is_never_pickled(make_env):
     env = make_env()
     with pytest.raises(TypeError, match="never pickled"):
         pickle.dumps(env)
     env.close()
 
 
-def test_collectors():
+def test_collectors(spawn_env):
     collector = Collector(spawn_env, policy=None, frames_per_batch=20, total_frames=40)
     batches = list(collector)
     collector.shutdown()
@@ -202,7 +213,7 @@ def test_collectors():
     assert len(batches) == 2 and batches[0][A, "mask"].any()
 
 
-def test_a_dead_server_fails_fast():
+def test_a_dead_server_fails_fast(make_env):
     env = make_env(backend="spawn", timeout_s=2.0)
     td = env.reset()
     env._session.process.kill()
@@ -213,7 +224,7 @@ def test_a_dead_server_fails_fast():
     env.close()
 
 
-def test_local_search_over_nng_flies_exactly_as_in_process():
+def test_local_search_over_nng_flies_exactly_as_in_process(make_env):
     from torchrl_atc.evaluation import fly_days
     from torchrl_atc.modules.reference import LocalSearch
 
@@ -226,24 +237,30 @@ def test_local_search_over_nng_flies_exactly_as_in_process():
     assert scores[0].actions[0, 0] + scores[0].actions[0, 2] > 0  # it does deviate from the schedule
 
 
-def test_reward_weights_of_ones_own_cross_the_bridge():
+def test_reward_weights_of_ones_own_cross_the_bridge_and_events_stay_unweighted(make_env):
     from torchrl_atc.modules.reference import ConstantAction
 
-    def fuel_and_rest(reward, backend):
+    def terms_and_events(reward, backend):
         env = make_env(reward=reward, backend=backend)
-        td, terms = env.reset(), []
-        policy = ConstantAction(2)  # every aircraft speeds up: a fuel cost at every step
+        td, terms, events = env.reset(), [], []
+        policy = ConstantAction(SPEED_UP)  # every aircraft speeds up: a fuel cost at every step
         for _ in range(80):
             td = env.step(policy(td))
-            terms.append(td["next", A, "reward_terms"][td[A, "mask"]].double().sum(0))
+            terms.append(td["next", A, "reward_terms"][td[MASK]].double().sum(0))
+            events.append(td["next", A, "events"][td[MASK]].double().sum(0))
             td = td["next"]
         env.close()
-        return torch.stack(terms).sum(0)
+        return torch.stack(terms).sum(0), torch.stack(events).sum(0)
 
-    medium = fuel_and_rest("medium", "inproc")
-    dear = fuel_and_rest({"fuel_per_mps2": -0.03}, "spawn")
-    assert medium[3] < 0
-    assert dear[3].item() == pytest.approx(3 * medium[3].item(), rel=1e-5)  # medium's fuel weight is −0.01
-    assert torch.allclose(dear[:3], medium[:3])
+    fuel = REWARD_TERMS.index("fuel")
+    medium, medium_events = terms_and_events("medium", "inproc")
+    dear, dear_events = terms_and_events({"fuel_per_mps2": -0.03}, "spawn")
+    assert medium[fuel] < 0
+    assert dear[fuel].item() == pytest.approx(3 * medium[fuel].item(), rel=1e-5)  # medium's fuel weight is −0.01
+    others = [i for i in range(len(REWARD_TERMS)) if i != fuel]
+    assert torch.allclose(dear[others], medium[others])
+    # the events are what happened, whatever it costs: the same flight gives the same events
+    torch.testing.assert_close(dear_events, medium_events)
+    assert medium_events[EVENTS.index("conflict")] > 0 and medium_events[EVENTS.index("fuel_mps2")] > 0
     with pytest.raises(RemoteError, match="unknown reward weights \\['fuel'\\]"):
         make_env(reward={"fuel": -0.04}, backend="spawn")

@@ -2,30 +2,56 @@
 
 import json
 
+import pytest
+
 from torchrl_atc.cli.main import main as cli
+from torchrl_atc.keys import EVENTS
 from torchrl_atc.record import read_steps
 
 
 def test_evaluate_scores_every_method_and_writes_table_json_figures(trained, tmp_path, capsys):
-    root, _ = trained
+    runs, _ = trained
     out, log = tmp_path / "eval", tmp_path / "ensemble.mcap"
-    code = cli(["evaluate", "--methods", "baseline,local_search,kbsf,ppo,ensemble", "--fuel", "medium",
-                "--split", "validation", "--episodes", "2", "--checkpoints", str(root), "--out", str(out),
+    code = cli(["evaluate", "--methods", "baseline,speed_up,local_search,kbsf,ppo,ensemble", "--reward", "medium",
+                "--split", "validation", "--episodes", "2", "--runs", str(runs), "--out", str(out),
                 "--record", str(log)])
     assert code == 0
     results = json.loads((out / "results.json").read_text())
     table = results["presets"]["medium"]
-    assert list(table) == ["baseline", "local_search", "kbsf", "ppo", "ensemble"]
-    assert table["baseline"]["gain_over_baseline_percent"] == 0.0
-    assert table["baseline"]["actions"]["keep"] == 1.0
+    assert list(table) == ["baseline", "speed_up", "local_search", "kbsf", "ppo", "ensemble"]
+    assert table["baseline"]["actions"]["keep"] == 1.0 and table["speed_up"]["actions"]["speed_up"] == 1.0
     assert table["local_search"]["reward_per_aircraft"] > table["baseline"]["reward_per_aircraft"]
     assert len(table["kbsf"]["per_scenario"]) == 2 and table["kbsf"]["stderr"] > 0
     shares = table["ensemble"]["arbitration"]
     assert abs(shares["kbsf"] + shares["deep_marl"] - 1) < 1e-9
-    for row in table.values():  # the conflict-only score is -LoS aircraft-steps per aircraft
-        assert abs(row["conflict_only_reward_per_aircraft"] + row["losses_of_separation"] / 1668) < 1e-9
+    # hurrying all day costs fuel and wins back lateness; local search trades them step by step
+    speed_up, baseline = table["speed_up"], table["baseline"]
+    assert speed_up["terms_per_aircraft"]["fuel"] < baseline["terms_per_aircraft"]["fuel"] == 0.0
+    assert speed_up["mean_lateness_min"] < baseline["mean_lateness_min"]
     md = (out / "results.md").read_text()
     assert "| medium | ensemble |" in md and md in capsys.readouterr().out
+    assert "paper's gain" not in md  # no paper figures given: no empty column
     for png in ("test_rewards.png", "action_distribution.png", "training_curves.png"):  # the last from the logs
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
-    assert sum(len(v) for v in read_steps(log).values()) > 600  # the ensemble's two days
+    days = read_steps(log)
+    assert sorted(days) == [("medium", 0), ("medium", 1)]  # the last method's two days, under their preset
+    recorded = sum(float(st["events"][:, EVENTS.index("conflict")].sum()) for seq in days.values() for st in seq)
+    assert recorded == pytest.approx(2 * table["ensemble"]["losses_of_separation"])  # the ensemble's, not another's
+    assert table["ensemble"]["losses_of_separation"] != table["kbsf"]["losses_of_separation"]
+
+
+def test_evaluate_names_every_missing_run_before_flying_anything(tmp_path, capsys):
+    code = cli(["evaluate", "--methods", "baseline,kbsf,ensemble", "--reward", "medium,low", "--runs", str(tmp_path),
+                "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1  # one line
+    for run in ("kbsf/medium/kbsf.pt", "kbsf/low/kbsf.pt", "ensemble/low/checkpoint.pt", "ppo/medium/checkpoint.pt"):
+        assert str(tmp_path / run) in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_evaluate_refuses_an_unknown_method_in_one_line(capsys):
+    assert cli(["evaluate", "--methods", "baseline,magic"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "torchrl-atc: error: unknown methods magic; choose from baseline, local_search, speed_up, slow_down, kbsf, "
+        "ppo, ddmarl, ensemble")

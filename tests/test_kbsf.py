@@ -13,6 +13,7 @@ from torchrl_atc.evaluation import fly_days
 from torchrl_atc.modules.kbsf import KBSFPolicy, normalised_kernel
 from torchrl_atc.modules.reference import LocalSearch, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, Transitions, kernel_mdp, policy_iteration, width_grid
+from torchrl_atc.training import checkpoint
 
 
 def chain_transitions(n: int, seed: int = 0) -> Transitions:
@@ -94,17 +95,15 @@ def test_policy_iteration_reaches_the_bellman_optimum():
     torch.testing.assert_close(q.max(1).values, v, rtol=1e-6, atol=1e-4)
 
 
-def test_policy_saves_and_loads_with_weights_only(tmp_path):
+def test_a_saved_policy_loads_back_into_the_same_policy(tmp_path):
     model = KBSFModel(chain_transitions(2000), n_states=20, seed=0)
     policy = model.fit(width=0.3).policy
     path = tmp_path / "kbsf.pt"
-    policy.save(path)
-    loaded = KBSFPolicy.load(path)
-    for key, value in policy.state_dict().items():
-        assert torch.equal(loaded.state_dict()[key], value)
+    checkpoint.save(policy.state_dict(), path)
+    loaded = KBSFPolicy.load(path, action_key=("aircraft", "kbsf_action"))
+    assert float(loaded.width) == 0.3 and loaded.out_keys == [("aircraft", "kbsf_action")]
     x = torch.rand(100, 1, dtype=torch.float64)
     assert torch.equal(loaded.q_values(x), policy.q_values(x))
-    torch.load(path, weights_only=True)  # plain tensors, nothing pickled
 
 
 def test_width_grid_spans_the_papers_range():
@@ -125,7 +124,7 @@ def test_policies_write_actions_only_from_their_keys():
 
 
 @pytest.fixture(scope="module")
-def validation_env():
+def validation_env(data_dir):
     env = ATCEnv("elsa", split="validation", scenarios=[0, 1], num_scenarios=2, backend="inproc", lookahead=True)
     yield env
     env.close()

@@ -1,19 +1,21 @@
-"""Shared PPO: masking of padded slots, checkpoints, and a quick run that learns."""
-
-import json
+"""PPO: masking of padded slots, checkpoints and resume, logs, and quick runs that learn."""
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import RandomPolicy
 
-from conftest import load_recipe
+import ppo
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.envs.transforms import deep_observation
 from torchrl_atc.evaluation import fly_days
-from torchrl_atc.modules.ppo import normalise_advantage, ppo_loss, shared_actor, shared_critic
-
-A = "aircraft"
+from torchrl_atc.keys import ACTION, MASK, OBSERVATION, REWARD
+from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION
+from torchrl_atc.modules.ppo import KEYS, normalise_advantage, ppo_loss, shared_actor, shared_critic
+from torchrl_atc.training import checkpoint, methods
+from torchrl_atc.training.checkpoint import RunDir
+from torchrl_atc.training.metrics import DayReturns
 
 
 def _grads(loss, gae, batch):
@@ -28,61 +30,41 @@ def _grads(loss, gae, batch):
     return [p.grad.clone() for p in loss.parameters()]
 
 
-def test_padded_slots_change_no_gradient():
-    env = TransformedEnv(ATCEnv("elsa", split="train", num_scenarios=2, backend="inproc"), deep_observation())
+def test_padded_slots_change_no_gradient(synthetic_day):
+    env = TransformedEnv(ATCEnv(synthetic_day, split="train", num_scenarios=2, backend="inproc"), deep_observation())
     torch.manual_seed(0)
-    actor, critic = shared_actor(37, hidden=32), shared_critic(37, hidden=32)
+    dim = env.observation_spec[OBSERVATION].shape[-1]
+    actor, critic = shared_actor(dim, hidden=32), shared_critic(dim, hidden=32)
     loss, gae = ppo_loss(actor, critic)
     env.set_seed(0)
     with torch.no_grad():
-        batch = env.rollout(150, actor, break_when_any_done=False)
+        batch = env.rollout(60, actor, break_when_any_done=False)
     env.close()
-    mask = batch.get((A, "mask"))
+    mask = batch.get(MASK)
     assert mask.any() and (~mask).any()
     reference = _grads(loss, gae, batch)
     noisy = batch.clone()
     pad = ~mask
-    for key in [(A, "observation"), ("next", A, "observation")]:
+    for key in [OBSERVATION, ("next", *OBSERVATION)]:
         value = noisy.get(key)
-        slot_pad = pad if key[0] != "next" else ~noisy.get(("next", A, "mask"))
+        slot_pad = pad if key[0] != "next" else ~noisy.get(("next", *MASK))
         value[slot_pad] = torch.randn_like(value[slot_pad]) * 100
-    noisy.get((A, "action"))[pad] = 2
-    noisy.get((A, "action_log_prob"))[pad] = -5.0
-    noisy.get(("next", A, "reward"))[pad] = 1e4
+    noisy.get(ACTION)[pad] = 2
+    noisy.get(KEYS["sample_log_prob"])[pad] = -5.0
+    noisy.get(("next", *REWARD))[pad] = 1e4
     for g, h in zip(reference, _grads(loss, gae, noisy)):
         torch.testing.assert_close(g, h, rtol=1e-5, atol=1e-7)
     # ...while a change to a real aircraft's reward does change them
     moved = batch.clone()
-    moved.get(("next", A, "reward"))[mask] += 100.0
+    moved.get(("next", *REWARD))[mask] += 100.0
     assert any(not torch.allclose(g, h) for g, h in zip(reference, _grads(loss, gae, moved)))
 
 
-@pytest.fixture(scope="module")
-def random_reward():
-    """Reward per aircraft of the random policy on the quick runs' validation scenarios."""
-    env = ATCEnv("elsa", split="validation", scenarios=[0, 1], num_scenarios=2, backend="inproc")
-    value = fly_days(env, RandomPolicy(env.full_action_spec), seed=0).per_aircraft(1668).mean().item()
-    env.close()
-    return value  # measured: -710 (baseline -673)
-
-
-def test_quick_ppo_beats_random_on_validation(quick_run, random_reward):
-    ppo, out, summary = quick_run
-    learned = summary["validation_reward_per_aircraft"]["ppo"]
-    assert learned > random_reward + 0.04 * abs(random_reward)  # measured: about -640
-    assert json.loads((out / "medium" / "summary.json").read_text())["frames"] >= ppo.QUICK["frames"]
-
-
 def test_day_returns_add_up_whole_days_per_row():
-    from tensordict import TensorDict
-
-    from torchrl_atc.training.ppo import DayReturns
-
     reward = torch.tensor([[[2.0, 9.0], [1.0, 1.0], [3.0, 0.0]], [[1.0, 1.0], [4.0, 4.0], [5.0, 5.0]]])  # [2, 3, S=2]
     mask = torch.tensor([[[True, False], [True, True], [True, False]], [[True, True]] * 3])
     done = torch.tensor([[False, True, False], [False, False, True]])
-    batch = TensorDict({"aircraft": {"mask": mask},
-                        "next": {"aircraft": {"reward": reward.unsqueeze(-1) * 0.01}, "done": done.unsqueeze(-1)}},
+    batch = TensorDict({MASK: mask, ("next", *REWARD): reward.unsqueeze(-1) * 0.01, ("next", "done"): done.unsqueeze(-1)},
                        batch_size=[2, 3])
     days = DayReturns(rows=2, n_flights=4, reward_scale=0.01)
     # row 0: (2 + 1 + 1) / 4 ends at t=1, then 3 carries over; row 1: (2 + 8 + 10) / 4 ends at t=2
@@ -91,47 +73,76 @@ def test_day_returns_add_up_whole_days_per_row():
     assert days.update(batch) == pytest.approx([(3 + 4) / 4, 5.0])
 
 
-def test_training_logs_the_reward_of_each_training_day(quick_run):
-    _, out, _ = quick_run
-    steps, values = torch.tensor([[float(x) for x in line.split(",")]
-                                  for line in (out / "medium" / "ppo" / "scalars" / "day_reward_per_aircraft.csv")
-                                  .read_text().split()]).T
+def test_a_checkpoint_keeps_the_run_and_resume_trains_on_from_it(synthetic_day, tmp_path):
+    cfg = ppo.Config(source=synthetic_day, runs=str(tmp_path), frames=320, steps_per_batch=40, scenarios_per_env=2,
+                     epochs=1, validation_scenarios=1)
+    first = ppo.train(cfg)
+    run = RunDir(tmp_path, "ppo", "medium")
+    saved = checkpoint.load(run.checkpoint)
+    assert saved["iteration"] == first["iterations"] == 4 and saved["frames"] == first["frames"] == 320
+    resumed = ppo.train(ppo.Config(**{**cfg.__dict__, "frames": 400, "resume": True}))
+    assert resumed["iterations"] == 5 and resumed["frames"] == 400
+    after = checkpoint.load(run.checkpoint)
+    # one more iteration moved the saved weights a little; a fresh start would be far from them
+    fresh = shared_actor(saved["actor"]["module.0.module.0.weight"].shape[1]).state_dict()
+    for key, value in saved["actor"].items():
+        step = (after["actor"][key] - value).abs().max()
+        assert 0 < step < 0.05, key
+    assert max((fresh[k] - v).abs().max() for k, v in saved["actor"].items()) > 0.1
+
+
+@pytest.fixture(scope="module")
+def random_reward(data_dir):
+    """Reward per aircraft of the random policy on the quick runs' validation scenarios."""
+    env = ATCEnv("elsa", split="validation", scenarios=[0, 1], num_scenarios=2, backend="inproc")
+    value = fly_days(env, RandomPolicy(env.full_action_spec), seed=0).per_aircraft(env.layout["flights"]).mean().item()
+    env.close()
+    return value  # measured: -710 (baseline -673)
+
+
+def _validation(summary: dict, method: str) -> float:
+    return summary["validation"][method]["reward_per_aircraft"]
+
+
+def test_quick_ppo_beats_random_on_validation(trained, random_reward):
+    _, summaries = trained
+    assert summaries["ppo"]["frames"] >= ppo.QUICK["frames"]
+    assert _validation(summaries["ppo"], "ppo") > random_reward + 0.04 * abs(random_reward)  # measured: about -640
+
+
+def test_training_logs_the_reward_of_each_training_day(trained):
+    runs, _ = trained
+    steps, values = RunDir(runs, "ppo", "medium").scalars("day_reward_per_aircraft").T
     assert len(values) >= 8  # 4,800 steps over 4 rows: several whole days each
-    assert (steps.diff() >= 0).all() and ((values < -300) & (values > -1000)).all()  # baseline days: about -650
+    assert (steps[1:] >= steps[:-1]).all() and ((values < -300) & (values > -1000)).all()  # baseline days: about -650
 
 
 def test_quick_ddmarl_beats_random_on_validation(tmp_path, random_reward):
-    summary = load_recipe("ddmarl").main(["--quick", "--out", str(tmp_path)])
+    summary = ppo.train(ppo.Config(method="ddmarl", source="elsa", runs=str(tmp_path), **ppo.QUICK))
     assert summary["method"] == "ddmarl"
-    learned = summary["validation_reward_per_aircraft"]["ddmarl"]
-    assert learned > random_reward + 0.04 * abs(random_reward)  # measured: about -656
+    assert _validation(summary, "ddmarl") > random_reward + 0.04 * abs(random_reward)  # measured: about -656
 
 
-def test_quick_ensemble_beats_random_and_records_its_choices(quick_ensemble, random_reward):
-    _, _, summary = quick_ensemble
-    learned = summary["validation_reward_per_aircraft"]["ensemble"]
-    assert learned > random_reward + 0.04 * abs(random_reward)  # measured: about -600
-    shares = summary["validation_arbitration"]
-    assert len(shares) == 2 and abs(sum(shares) - 1) < 1e-9
+def test_quick_ensemble_beats_random_and_records_its_choices(trained, random_reward):
+    _, summaries = trained
+    row = summaries["ensemble"]["validation"]["ensemble"]
+    assert row["reward_per_aircraft"] > random_reward + 0.04 * abs(random_reward)  # measured: about -600
+    assert set(row["arbitration"]) == {"kbsf", "deep_marl"}
+    assert abs(sum(row["arbitration"].values()) - 1) < 1e-9 and min(row["arbitration"].values()) > 0
 
 
-def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(quick_ensemble):
-    from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION
-    from torchrl_atc.training.methods import ensemble
-    from torchrl_atc.training.ppo import PPOConfig, make_env
-
-    kbsf, deep, _ = quick_ensemble
-    method = ensemble(kbsf, deep)
-    cfg = PPOConfig()
-    env = make_env(cfg, method, "validation", 2, 0, scenarios=[0, 1])
+def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(trained):
+    runs, _ = trained
+    method = methods.build("ensemble", runs, "medium")
+    env = methods.make_env(methods.EnvSettings(source="elsa"), method, "validation", 2, 0, scenarios=[0, 1])
     models = method.make_models(env)
     td = env.reset()
     seen = torch.zeros(2, dtype=torch.long)
     for _ in range(150):
         with torch.no_grad():
             td = models.policy(td)
-        mask = td[A, "mask"]
-        choice, action = td[ARBITER_ACTION][mask], td[A, "action"][mask]
+        mask = td[MASK]
+        choice, action = td[ARBITER_ACTION][mask], td[ACTION][mask]
         assert torch.equal(action[choice == 0], td[KBSF_ACTION][mask][choice == 0])
         assert torch.equal(action[choice == 1], td[DEEP_ACTION][mask][choice == 1])
         seen += torch.bincount(choice, minlength=2)
@@ -141,18 +152,3 @@ def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(quick_ensembl
     # the sub-policies are frozen: only the arbitrator and its critic train
     assert all(not p.requires_grad for p in models.frozen["kbsf"].parameters())
     assert all(not p.requires_grad for p in models.frozen["deep"].parameters())
-
-
-def test_checkpoint_resumes_to_the_saved_state(quick_run):
-    ppo, out, summary = quick_run
-    path = out / "medium" / "checkpoint.pt"
-    saved = torch.load(path, weights_only=True)
-    assert saved["iteration"] == summary["iterations"] and saved["frames"] == summary["frames"]
-    # resuming loads every tensor exactly, then trains on from the saved counters
-    actor = shared_actor(37)
-    actor.load_state_dict(saved["actor"])
-    for key, value in saved["actor"].items():
-        assert torch.equal(actor.state_dict()[key], value)
-    resumed = ppo.main(["--quick", "--out", str(out), "--resume", "--frames", str(saved["frames"] + 160)])
-    assert resumed["iterations"] == saved["iteration"] + 1
-    assert resumed["frames"] == saved["frames"] + 160

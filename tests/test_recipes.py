@@ -5,29 +5,44 @@ import json
 import pytest
 import torch
 
-from conftest import load_recipe
+import ablations
+import kbsf
+import paper
+from torchrl_atc.cli.options import parse
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.record import read_steps
+from torchrl_atc.training.checkpoint import RunDir
 
 
-def test_kbsf_recipe_quick(tmp_path):
-    kbsf = load_recipe("kbsf")
-    summary = kbsf.main(["--quick", "--out", str(tmp_path)])
-    out = tmp_path / "medium"
-    policy = KBSFPolicy.load(out / "kbsf.pt")
-    grid = json.loads((out / "grid.json").read_text())
+def test_kbsf_recipe_quick(tmp_path, data_dir):
+    summary = kbsf.main(["--quick", "--runs", str(tmp_path), "--source", "elsa"])
+    run = RunDir(tmp_path, "kbsf", "medium")
+    policy = KBSFPolicy.load(run.policy)
+    grid = json.loads(run.grid.read_text())
     assert [g["width"] for g in grid] == kbsf.QUICK["widths"]
     best = max(grid, key=lambda g: g["validation_reward_per_aircraft"])
     assert summary["best_width"] == best["width"] == pytest.approx(float(policy.width))
     scores = summary["validation_reward_per_aircraft"]
     assert scores["local_search"] > scores["baseline"]
-    assert json.loads((out / "summary.json").read_text())["samples"] == kbsf.QUICK["samples"]
-    assert any(out.rglob("*.csv"))  # TorchRL's CSV logger wrote the grid
+    assert json.loads(run.summary.read_text())["samples"] == kbsf.QUICK["samples"]
+    assert run.scalars("validation_reward_per_aircraft") is not None  # TorchRL's CSV logger wrote the grid
     assert torch.isfinite(policy.q).all()
 
 
-def test_ablations_recipe_quick(tmp_path):
-    ablations = load_recipe("ablations")
+def test_recipe_options_come_from_the_config_with_help_and_presets(capsys):
+    cfg = parse(kbsf.Config, ["--quick", "--states", "77", "--widths", "0.5,2"], presets={"quick": (kbsf.QUICK, "q")})
+    assert (cfg.samples, cfg.states, cfg.widths) == (kbsf.QUICK["samples"], 77, [0.5, 2.0])  # explicit wins
+    with pytest.raises(SystemExit):
+        kbsf.main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--validation-scenarios INT validation scenarios that score each width (default: 4)" in text
+    assert "--quick a budget that runs in about a minute (samples=40000," in text
+    with pytest.raises(SystemExit):
+        kbsf.main(["--states", "many"])
+    assert "invalid int value: 'many'" in capsys.readouterr().err
+
+
+def test_ablations_recipe_quick(tmp_path, data_dir):
     results = ablations.main(["--quick", "--only", "band", "--out", str(tmp_path)])
     narrow, wide = (results["settings"][s.name]["methods"] for s in ablations.QUESTIONS["band"])
     # the schedule never leaves the band, so the baseline is the same in both
@@ -44,8 +59,7 @@ def test_ablations_recipe_quick(tmp_path):
         "band": ["low", "low, band ± 40 m/s"]}
 
 
-def test_paper_recipe_quick_is_the_readme_main_command(tmp_path, capsys):
-    paper = load_recipe("paper")
+def test_paper_recipe_quick_is_the_readme_main_command(tmp_path, capsys, data_dir):
     results = paper.main(["--quick", "--out", str(tmp_path)])
     table = results["presets"]["medium"]
     assert list(table) == ["baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble"]
@@ -55,5 +69,5 @@ def test_paper_recipe_quick_is_the_readme_main_command(tmp_path, capsys):
     for png in ("test_rewards.png", "action_distribution.png", "training_curves.png"):
         assert (tmp_path / png).read_bytes()[:4] == b"\x89PNG"
     steps = read_steps(tmp_path / "rollouts.mcap")
-    assert len(steps) == paper.QUICK["episodes"]
+    assert sorted(steps) == [("medium", s) for s in range(4)]
     assert "logs inspect" in capsys.readouterr().out  # it says how to open the log

@@ -1,4 +1,5 @@
-"""MCAP rollout logs: round trip, Foxglove's schemas, a killed writer, inspect and plot."""
+"""MCAP rollout logs: round trip, Foxglove's schemas, presets on their own topics, a killed
+writer, inspect and plot."""
 
 import json
 import signal
@@ -14,17 +15,20 @@ from torchrl_atc.cli.logs_cmd import summarise
 from torchrl_atc.cli.main import main as cli
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
-from torchrl_atc.modules.reference import LocalSearch
+from torchrl_atc.keys import (ACTIONS, EVENTS, GRID_COUNTS, LOCAL, LOCAL_FEATURES, NEIGHBOUR_FEATURES, NEIGHBOURS,
+                              REWARD_TERM_VALUES)
+from torchrl_atc.modules.reference import ConstantAction, LocalSearch
 from torchrl_atc.record import RolloutRecorder, kbsf_transitions, read_records, read_steps
-from torchrl_atc.record.mcap_log import DECIMALS
+from torchrl_atc.record.mcap_log import decimals
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
+def recorded(tmp_path_factory, synthetic_day):
+    """Local search's days of two validation scenarios, recorded under "medium"."""
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
-    env = ATCEnv("elsa", split="validation", scenarios=[0, 1], num_scenarios=2, backend="inproc", lookahead=True)
+    env = ATCEnv(synthetic_day, split="validation", scenarios=[0, 1], num_scenarios=2, backend="inproc", lookahead=True)
     with RolloutRecorder(path, {"policy": "local_search", "seed": 0, "source": env.layout["source"]}) as rec:
-        scores = fly_days(env, LocalSearch(), seed=0, recorder=rec)
+        scores = fly_days(env, LocalSearch(), seed=0, on_step=lambda td: rec.record(td, preset="medium"))
     env.close()
     return path, scores
 
@@ -36,39 +40,75 @@ def test_a_recorded_rollout_reads_back(recorded):
     assert metadata["versions"]["torchrl"] == torchrl.__version__
     assert {m[1] for m in messages} == {"torchrl_atc.Step", "foxglove.GeoJSON"}
     steps = read_steps(path)
-    assert sorted(steps) == scores.scenario.tolist()
+    assert sorted(steps) == [("medium", s) for s in scores.scenario.tolist()]
+    conflict = EVENTS.index("conflict")
     for b, scenario in enumerate(scores.scenario.tolist()):
-        seq = steps[scenario]
+        seq = steps["medium", scenario]
         assert sum(len(st) for st in seq) == scores.aircraft_steps[b]
         assert sum(st["reward"].double().sum() for st in seq) == pytest.approx(scores.reward[b].item(), rel=1e-6)
-        assert sum(int(st["conflict"].sum()) for st in seq) == scores.conflicts[b]
-        actions = torch.bincount(torch.cat([st["action"] for st in seq]), minlength=3)
+        assert sum(int(st["events"][:, conflict].sum()) for st in seq) == scores.event("conflict")[b] > 0
+        actions = torch.bincount(torch.cat([st["action"] for st in seq]), minlength=len(ACTIONS))
         assert torch.equal(actions, scores.actions[b])
     collections = [json.loads(m[3]["geojson"]) for m in messages if m[1] == "foxglove.GeoJSON"]
     assert all(g["type"] == "FeatureCollection" for g in collections)
     geo = next(g for g in collections if g["features"])
     lon, lat = geo["features"][0]["geometry"]["coordinates"]
-    assert 5 < lon < 21 and 35 < lat < 49  # the Rome ACC, in degrees
+    assert 5 < lon < 15 and 39 < lat < 47  # the synthetic day's box around 43°N 10°E, in degrees
+    assert sum(f["properties"]["conflict"] for g in collections for f in g["features"]) == scores.event("conflict").sum()
 
 
-def test_recorded_numbers_keep_their_stated_resolution(tmp_path):
-    env = ATCEnv("elsa", split="validation", scenarios=[0], backend="inproc")
+def test_every_recorded_name_has_a_resolution_from_its_unit():
+    assert [decimals(n) for n in ("lat_rad", "speed_mps", "distance_m", "lateness_s", "heading_sin", "conflict")] == [
+        7, 2, 0, 1, 4, 0]
+    for name in (*LOCAL_FEATURES, *NEIGHBOUR_FEATURES, *EVENTS):
+        decimals(name)  # every declared name ends with a unit the recorder knows, or is a count
+    with pytest.raises(ValueError, match="'bearing_deg'.*knows no unit 'deg'"):
+        decimals("bearing_deg")
+
+
+def test_recorded_numbers_keep_their_stated_resolution(tmp_path, synthetic_day):
+    env = ATCEnv(synthetic_day, split="validation", scenarios=[0], backend="inproc")
     td = env.reset()
-    for _ in range(120):  # into the busy hours
+    for _ in range(40):  # into the busy hours
         td = env.rand_step(td)["next"]
     td = env.rand_step(td)
     env.close()
     with RolloutRecorder(tmp_path / "one.mcap", {}) as rec:
-        rec.record(td)
-    (step,) = read_steps(tmp_path / "one.mcap")[0]
+        rec.record(td, preset="medium")
+    (step,) = read_steps(tmp_path / "one.mcap")["medium", 0]
     slot = step["slot"]
-    assert len(slot) > 10  # enough aircraft airborne to mean something
-    for name, value in (("local", td["aircraft", "local"][0, slot]), ("neighbours", td["aircraft", "neighbours"][0, slot]),
-                        ("reward_terms", td["next", "aircraft", "reward_terms"][0, slot])):
-        half_unit = 0.5 * 10.0 ** -torch.tensor(DECIMALS[name], dtype=torch.float64)
+    assert len(slot) >= 3  # enough aircraft airborne to mean something
+    for name, value, names in (("local", td[LOCAL][0, slot], LOCAL_FEATURES),
+                               ("neighbours", td[NEIGHBOURS][0, slot], NEIGHBOUR_FEATURES),
+                               ("reward_terms", td["next", *REWARD_TERM_VALUES][0, slot], None)):
+        places = [decimals(n) for n in names] if names else [6] * value.shape[-1]
+        half_unit = 0.5 * 10.0 ** -torch.tensor(places, dtype=torch.float64)
         error = (step[name].double() - value.double()).abs()
         assert (error <= half_unit + 1e-6 * value.double().abs()).all(), name
-    assert torch.equal(step["grids"], td["aircraft", "grids"][0, slot])
+    assert torch.equal(step["grids"], td[GRID_COUNTS][0, slot])
+
+
+def test_two_presets_never_share_a_topic_and_read_back_apart(tmp_path, synthetic_day):
+    path = tmp_path / "presets.mcap"
+    days = {}
+    with RolloutRecorder(path, {"policy": "speed_up"}) as rec:
+        for preset in ("high", "low"):
+            env = ATCEnv(synthetic_day, split="test", scenarios=[0], backend="inproc", reward=preset)
+            days[preset] = fly_days(env, ConstantAction(2), seed=0, on_step=lambda td, p=preset: rec.record(td, p))
+            env.close()
+    _, messages = read_records(path)
+    topics = {p: {m[0] for m in messages if m[4]["preset"] == p} for p in days}
+    assert topics["high"] and topics["low"] and not topics["high"] & topics["low"]
+    assert topics["high"] == {"/high/step/0", "/high/traffic/0"}
+    steps = read_steps(path)
+    assert sorted(steps) == [("high", 0), ("low", 0)]
+    for preset, scores in days.items():  # each day reads back whole and alone: its own reward
+        total = sum(st["reward"].double().sum() for st in steps[preset, 0])
+        assert total == pytest.approx(scores.reward[0].item(), rel=1e-6)
+    assert days["high"].reward[0] < days["low"].reward[0]  # fuel is dearer in "high": the days differ
+    # KBSF transitions pair states within one day: as many as both days' transitions but each day's last step
+    samples = kbsf_transitions(path)
+    assert len(samples) == sum(s.aircraft_steps.sum() for s in days.values()) - sum(len(steps[d][-1]) for d in steps)
 
 
 def test_recorded_transitions_feed_kbsf(recorded):
@@ -76,7 +116,7 @@ def test_recorded_transitions_feed_kbsf(recorded):
     samples = kbsf_transitions(path)
     last = sum(len(seq[-1]) for seq in read_steps(path).values())
     assert len(samples) == scores.aircraft_steps.sum() - last  # every step but each day's last
-    assert samples.state.shape[1] == 7 + 4 * 3 and samples.terminal.any()
+    assert samples.state.shape[1] == len(LOCAL_FEATURES) + 4 * len(NEIGHBOUR_FEATURES) and samples.terminal.any()
     assert (samples.next_state[samples.terminal] == 0).all()
 
 
@@ -85,39 +125,42 @@ def test_inspect_and_plot(recorded, tmp_path, capsys):
     summary = summarise(str(path))
     assert summary["messages"] == 2 * sum(s["steps"] for s in summary["scenarios"].values())
     assert summary["first_time"].startswith("2010-05-0")
+    assert sorted(summary["scenarios"]) == [f"medium/{s}" for s in sorted(scores.scenario.tolist())]
     assert cli(["logs", "inspect", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["run"]["policy"] == "local_search"
     png = tmp_path / "tracks.png"
     assert cli(["logs", "plot", str(path), "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert cli(["logs", "plot", str(path), "--preset", "low"]) == 2  # a preset that was not recorded
+    assert "no day recorded for preset low" in capsys.readouterr().err
 
 
 WRITER = """
 import sys, time
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.record import RolloutRecorder
-env = ATCEnv("elsa", split="validation", scenarios=[0], backend="inproc")
-rec = RolloutRecorder(sys.argv[1], {"policy": "random"}, chunk_size=16 * 1024)
+env = ATCEnv(sys.argv[2], split="validation", scenarios=[0], backend="inproc")
+rec = RolloutRecorder(sys.argv[1], {"policy": "random"}, chunk_size=8 * 1024)
 td = env.reset()
-for step in range(10_000):
+for step in range(80):  # most of the day, then the writer waits to be killed, its file unfinished
     td = env.rand_step(td)
-    rec.record(td)
+    rec.record(td, "medium")
     td = td["next"]
-    if step == 120:
-        print("ready", flush=True)
+print("ready", flush=True)
+time.sleep(120)
 """
 
 
-def test_a_killed_writer_leaves_a_readable_file(tmp_path):
+def test_a_killed_writer_leaves_a_readable_file(tmp_path, synthetic_day):
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path), synthetic_day], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
         time.sleep(0.5)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
-    steps = read_steps(path)[0]
-    assert len(steps) >= 100  # everything up to the last complete chunk
+    steps = read_steps(path)["medium", 0]
+    assert len(steps) >= 60  # everything up to the last complete chunk
     times = [st["time_s"][0].item() for st in steps if len(st)]
     assert times == sorted(times)

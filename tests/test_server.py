@@ -28,10 +28,8 @@ from torchrl_atc.bridge import urls
 from torchrl_atc.bridge.client import ServerUnavailable, SimClient, spawn
 from torchrl_atc.bridge.protocol import Message, VersionMismatch, decode, encode
 from torchrl_atc.bridge.server import handle
-from torchrl_atc.bridge.service import SimService
-from torchrl_atc.sim.config import KEEP
-
-SETTINGS = {"source": "elsa", "split": "test", "batch": 1}
+from torchrl_atc.keys import KEEP
+from torchrl_atc.sim.session import Session
 MAX_FRAME_MB = 1
 LIMIT = MAX_FRAME_MB * 2**20
 REPLY_TIMEOUT_MS = 10_000
@@ -84,7 +82,7 @@ class Servers:
         log = self.tmp_path / f"server{len(self.procs)}.log"
         with open(log, "wb") as err:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "torchrl_atc", "sim", "serve", "--listen", url, *args],
+                [sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, *args],
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err, env=dict(os.environ),
             )
         self.procs.append(proc)
@@ -115,6 +113,12 @@ def servers(tmp_path):
     s = Servers(tmp_path)
     yield s
     s.cleanup()
+
+
+@pytest.fixture
+def settings(synthetic_day):
+    """A CONFIGURE's settings: one test scenario of the synthetic day."""
+    return {"source": synthetic_day, "split": "test", "batch": 1}
 
 
 @pytest.fixture
@@ -183,7 +187,7 @@ def test_server_answers_hello_and_its_socket_is_private(servers, req, sock_url):
     assert stat.S_ISSOCK(mode) and stat.S_IMODE(mode) == 0o600
 
 
-def fuzz_frames(rng: np.random.Generator, n_slots: int | None):
+def fuzz_frames(rng: np.random.Generator, n_slots: int | None, settings: dict):
     """(what, frame, pattern) triples that must all be answered with an ERROR.
 
     ``n_slots`` None: the server is not configured yet (any well-formed STEP, RESET, SEED or
@@ -194,7 +198,7 @@ def fuzz_frames(rng: np.random.Generator, n_slots: int | None):
     valid = [
         encode(Message(P.STEP, {}, {"action": action})),
         encode(Message(P.RESET, {}, {"which": np.ones(1, dtype=bool)})),
-        encode(Message(P.CONFIGURE, {"settings": SETTINGS})),
+        encode(Message(P.CONFIGURE, {"settings": settings})),
         encode(Message(P.SEED, {"seed": 3})),
         encode(Message(P.HELLO, {"x": list(range(20))}, {"a": np.arange(12, dtype=np.float64).reshape(3, 4)})),
     ]
@@ -281,8 +285,8 @@ def fuzz_frames(rng: np.random.Generator, n_slots: int | None):
         return make
 
     def bad_configure():
-        settings, pattern = bad_settings[rng.integers(len(bad_settings))]
-        return f"CONFIGURE {settings}", encode(Message(P.CONFIGURE, {"settings": settings})), pattern
+        bad, pattern = bad_settings[rng.integers(len(bad_settings))]
+        return f"CONFIGURE {bad}", encode(Message(P.CONFIGURE, {"settings": bad})), pattern
 
     makers = [truncated, random_bytes, reply_kind, error_request, bad_configure, pick(header_garbage, "header garbage")]
     weights = [6, 6, 2, 1, 2, 1]
@@ -308,7 +312,7 @@ def check_error(reply: Message, what: str, pattern: str | None) -> None:
         assert re.search(pattern, message), f"{what}: {message[:300]!r} does not match {pattern!r}"
 
 
-def test_fuzzed_frames_all_get_errors_and_the_server_lives_on(servers, req, sock_url):
+def test_fuzzed_frames_all_get_errors_and_the_server_lives_on(servers, req, sock_url, settings):
     proc, sock, _ = start_and_hello(servers, req, sock_url)
     rng = np.random.default_rng(20240611)
     counts: dict[str, int] = {}
@@ -323,9 +327,9 @@ def test_fuzzed_frames_all_get_errors_and_the_server_lives_on(servers, req, sock
                 assert proc.poll() is None, f"the server died after {what}\n{servers.log()}"
 
     # unconfigured: garbage, out-of-order requests, bad settings, bit flips
-    send_all(fuzz_frames(rng, None), 200)
+    send_all(fuzz_frames(rng, None, settings), 200)
     # configured and reset through the same raw socket, then wrong shapes among more garbage
-    layout = exchange(sock, encode(Message(P.CONFIGURE, {"settings": SETTINGS})), servers, "CONFIGURE")
+    layout = exchange(sock, encode(Message(P.CONFIGURE, {"settings": settings})), servers, "CONFIGURE")
     assert layout.kind == P.CONFIGURE | P.REPLY, layout.meta
     n_slots = layout.meta["slots"]
     reset = exchange(sock, encode(Message(P.RESET)), servers, "RESET")
@@ -337,7 +341,7 @@ def test_fuzzed_frames_all_get_errors_and_the_server_lives_on(servers, req, sock
         reset = exchange(sock, keep, servers, "STEP")
         assert reset.kind == P.STEP | P.REPLY, reset.meta
     assert reset.arrays["mask"].any()
-    send_all(fuzz_frames(rng, n_slots), 100)
+    send_all(fuzz_frames(rng, n_slots, settings), 100)
     # the session survived all that: a good STEP still goes through on the raw socket
     good = exchange(sock, encode(Message(P.STEP, {}, {"action": np.full((1, n_slots), KEEP, np.int8)})), servers)
     assert good.kind == P.STEP | P.REPLY and good.arrays["reward"].shape == (1, n_slots)
@@ -352,7 +356,7 @@ def test_fuzzed_frames_all_get_errors_and_the_server_lives_on(servers, req, sock
     # a well-behaved client on a new connection: configure, reset and step
     client = SimClient(sock_url, timeout_s=30.0)
     try:
-        layout = client.configure(SETTINGS)
+        layout = client.configure(settings)
         obs = client.reset()
         assert obs["mask"].shape == (1, layout["slots"]) and obs["flight"].shape == (1, layout["slots"])
         out = client.step(np.full((1, layout["slots"]), KEEP, dtype=np.int8))
@@ -377,7 +381,7 @@ def test_frames_over_twice_the_limit_are_dropped_by_the_socket_not_the_server(se
 
 
 def test_handle_in_process_answers_malformed_frames_with_errors():
-    service = SimService()
+    session = Session()
     seed = encode(Message(P.SEED, {"seed": 1}))
     cases = [
         (b"", "shorter"),
@@ -398,38 +402,38 @@ def test_handle_in_process_answers_malformed_frames_with_errors():
         (raw(P.SEED, ('{"seed": "' + "\U0001F600" * 200_000 + '"}').encode()), "must be int"),
     ]
     for frame, pattern in cases:
-        reply, stop = handle(service, frame, LIMIT)
+        reply, stop = handle(session, frame, LIMIT)
         assert stop is False
         check_error(decode(reply), repr(frame[:20]), pattern)
         assert len(reply) < P.MAX_META_BYTES
-    reply, stop = handle(service, encode(Message(P.HELLO)), 10)  # over this call's limit
+    reply, stop = handle(session, encode(Message(P.HELLO)), 10)  # over this call's limit
     assert not stop
     check_error(decode(reply), "HELLO over the limit", "exceeds the limit of 10")
-    reply, stop = handle(service, encode(Message(P.HELLO)))
+    reply, stop = handle(session, encode(Message(P.HELLO)))
     assert decode(reply).kind == P.HELLO | P.REPLY and not stop
-    reply, stop = handle(service, encode(Message(P.SHUTDOWN)))
+    reply, stop = handle(session, encode(Message(P.SHUTDOWN)))
     assert decode(reply).kind == P.SHUTDOWN | P.REPLY and stop
 
 
-def test_actions_that_are_not_whole_numbers_are_refused_not_truncated():
-    service = SimService()
-    service.configure({"source": "elsa", "data_dir": os.environ["TORCHRL_ATC_DATA"], "split": "test", "scenarios": [0]})
-    keep = np.ones((1, service.n_slots), dtype=np.int8)
-    out = service.reset()
+def test_actions_that_are_not_whole_numbers_are_refused_not_truncated(settings):
+    session = Session()
+    session.configure({**settings, "scenarios": [0]})
+    keep = np.ones((1, session.n_slots), dtype=np.int8)
+    out = session.reset()
     while not out["mask"].any():  # until the first aircraft is airborne
-        out = service.step(keep)
+        out = session.step(keep)
     with pytest.raises(ValueError, match="actions must be integers 0, 1 or 2, got dtype float32"):
-        service.step(np.full((1, service.n_slots), 1.7, dtype=np.float32))
+        session.step(np.full((1, session.n_slots), 1.7, dtype=np.float32))
     with pytest.raises(ValueError, match="0 \\(slow down\\), 1 \\(keep\\) or 2"):
-        service.step(np.full((1, service.n_slots), 3, dtype=np.int8))
-    service.step(keep)  # the session is still usable
+        session.step(np.full((1, session.n_slots), 3, dtype=np.int8))
+    session.step(keep)  # the session is still usable
 
 
 # ------------------------------------------------------------ ending servers
-def test_dead_server_raises_server_unavailable_with_its_exit_code(clients):
+def test_dead_server_raises_server_unavailable_with_its_exit_code(clients, settings):
     client = spawn(timeout_s=30.0)
     clients.append(client)
-    layout = client.configure(SETTINGS)
+    layout = client.configure(settings)
     client.reset()
     assert client.server["pid"] == client.process.pid
     client.set_timeout(2.0)

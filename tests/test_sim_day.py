@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from torchrl_atc.data import ScenarioSet, load_source
-from torchrl_atc.sim import KEEP, SimConfig, Simulator
+from torchrl_atc.keys import KEEP
+from torchrl_atc.sim import SimConfig, Simulator
 from torchrl_atc.sim.rollout import rollout
 
 

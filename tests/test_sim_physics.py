@@ -5,8 +5,12 @@ import pytest
 
 from synthetic import DEG_M, eastbound, northbound, plans
 from torchrl_atc.geodesy import haversine_m
+from torchrl_atc.keys import EVENTS, KEEP, LOCAL_FEATURES, NEIGHBOUR_FEATURES, REWARD_TERMS, SLOW_DOWN, SPEED_UP
 from torchrl_atc.sim import RewardWeights, SimConfig, Simulator
-from torchrl_atc.sim.config import KEEP, SLOW_DOWN, SPEED_UP
+
+SPEED, HEADING_SIN, HEADING_COS, TO_GO, LATE = (LOCAL_FEATURES.index(n) for n in (
+    "speed_mps", "heading_sin", "heading_cos", "distance_to_go_m", "lateness_s"))
+CONGESTION, DELAY, FUEL = (REWARD_TERMS.index(n) for n in ("congestion", "delay", "fuel"))
 
 V = 230.0  # m/s
 
@@ -39,13 +43,13 @@ def test_flight_on_schedule_arrives_on_time_and_never_late():
     for r in res[1:]:
         assert r.transition.delay_km == pytest.approx(0.0, abs=1e-9)
         assert r.transition.mean_speed_mps == pytest.approx(V, abs=1e-6)
-        assert r.transition.terms[:, 3] == pytest.approx(0.0, abs=1e-12)  # v == v0
+        assert r.transition.terms[:, FUEL] == pytest.approx(0.0, abs=1e-12)  # v == v0
     # distance to go after 2 steps: 300 km - 2*240 s*230 m/s
     sim.reset(np.zeros((1, 1)))
     sim.step(np.array([KEEP]))
     r = sim.step(np.array([KEEP]))
-    assert r.observation.local[0, 5] == pytest.approx(300_000 - 480 * V, abs=0.5)
-    assert r.observation.local[0, 6] == pytest.approx(0.0, abs=1e-3)  # lateness
+    assert r.observation.local[0, TO_GO] == pytest.approx(300_000 - 480 * V, abs=0.5)
+    assert r.observation.local[0, LATE] == pytest.approx(0.0, abs=1e-3)
 
 
 def test_speed_offset_persists_and_is_bounded():
@@ -55,7 +59,7 @@ def test_speed_offset_persists_and_is_bounded():
     speeds = []
     for _ in range(6):
         r = sim.step(np.array([SPEED_UP]))
-        speeds.append(r.observation.local[0, 2])
+        speeds.append(r.observation.local[0, SPEED])
     expected = [V + min(k * cfg.speed_step_mps, cfg.max_speed_offset_mps) for k in range(1, 7)]
     assert speeds == pytest.approx(expected, abs=1e-4)
     r = sim.step(np.array([KEEP]))  # the offset persists
@@ -120,10 +124,12 @@ def test_late_entry_delay_and_fuel_terms():
     # at 720 s it has flown 120 s, the schedule 720 s: 600 s * 230 m/s = 138 km behind
     r = sim.step(np.array([SPEED_UP]))
     assert r.transition.delay_km[0] == pytest.approx(600 * V / 1000 - 240 * 5.0 / 1000, abs=1e-6)
-    assert r.transition.terms[0, 2] == pytest.approx(-1.0 * r.transition.delay_km[0])
-    # mean speed 235 m/s against v0 = 230 m/s: fuel term -0.01 * 5^2 (medium)
-    assert r.transition.terms[0, 3] == pytest.approx(-0.01 * 25.0, abs=1e-6)
-    assert r.observation.local[0, 6] == pytest.approx(600.0 - 240 * 5.0 / V, abs=1e-3)  # lateness
+    assert r.transition.terms[0, DELAY] == pytest.approx(-1.0 * r.transition.delay_km[0])
+    # mean speed 235 m/s against v0 = 230 m/s: the event is 5², the fuel term -0.01 * 5² (medium)
+    assert r.transition.events[0, EVENTS.index("fuel_mps2")] == pytest.approx(25.0, abs=1e-4)
+    assert r.transition.terms[0, FUEL] == pytest.approx(-0.01 * 25.0, abs=1e-6)
+    assert r.transition.reward[0] == pytest.approx(r.transition.terms[0].sum())
+    assert r.observation.local[0, LATE] == pytest.approx(600.0 - 240 * 5.0 / V, abs=1e-3)
 
 
 def test_fuel_centre_schedule_or_route_mean():
@@ -133,7 +139,7 @@ def test_fuel_centre_schedule_or_route_mean():
     for centre, expected in (("schedule", [0.0, 0.0]), ("mean", [-0.01 * 30.0**2] * 2)):
         cfg = SimConfig(reward=RewardWeights(fuel_centre=centre))
         res = run(Simulator(plans([route]), cfg), np.zeros((1, 1)))
-        fuel = [r.transition.terms[0, 3] for r in res[1:]]
+        fuel = [r.transition.terms[0, FUEL] for r in res[1:]]
         assert fuel == pytest.approx(expected, abs=1e-6), centre
     with pytest.raises(ValueError, match="fuel_centre"):
         RewardWeights(fuel_centre="median")
@@ -148,7 +154,7 @@ def test_congestion_counts_others_within_radius():
     sim.reset(np.zeros((1, 4)))
     r = sim.step(np.full(4, KEEP))
     assert r.transition.congested.tolist() == [False, True, True, False]
-    assert r.transition.terms[:, 1].tolist() == [0.0, -100.0, -100.0, 0.0]
+    assert r.transition.terms[:, CONGESTION].tolist() == [0.0, -100.0, -100.0, 0.0]
 
 
 def test_neighbour_features_by_hand():
@@ -156,12 +162,15 @@ def test_neighbour_features_by_hand():
     flights = [northbound(0.0, 0.0, 1000.0, V, 0.0), northbound(50_000 / DEG_M, 0.0, 1000.0, V, 0.0, fl=360.0)]
     sim = Simulator(plans(flights))
     r = sim.reset(np.zeros((1, 2)))
-    nb = r.observation.neighbours
-    assert nb[0, 0].tolist() == pytest.approx([50_000.0, 0.0, 304.8], abs=0.5)
-    assert nb[1, 0].tolist() == pytest.approx([50_000.0, 0.0, -304.8], abs=0.5)
+    nb = {name: r.observation.neighbours[..., i] for i, name in enumerate(NEIGHBOUR_FEATURES)}
+    assert nb["distance_m"][:, 0].tolist() == pytest.approx([50_000.0, 50_000.0], abs=0.5)
+    assert nb["range_rate_mps"][:, 0].tolist() == pytest.approx([0.0, 0.0], abs=1e-3)
+    assert nb["altitude_diff_m"][:, 0].tolist() == pytest.approx([304.8, -304.8], abs=0.5)
     # the other neighbour slots are empty: at the radius, not closing, same level
-    assert nb[0, 1:].tolist() == [[1_000_000.0, 0.0, 0.0]] * 3
-    assert r.observation.local[0, 3:5].tolist() == pytest.approx([0.0, 1.0], abs=1e-6)  # heading north
+    assert (nb["distance_m"][:, 1:] == 1_000_000.0).all()
+    assert (nb["range_rate_mps"][:, 1:] == 0).all() and (nb["altitude_diff_m"][:, 1:] == 0).all()
+    heading = r.observation.local[0, [HEADING_SIN, HEADING_COS]]
+    assert heading.tolist() == pytest.approx([0.0, 1.0], abs=1e-6)  # heading north
 
 
 def test_geohash_grids_count_neighbouring_cells():

@@ -58,7 +58,10 @@ def parser_for(cls, description: str | None = None, presets: dict[str, tuple[dic
         kind, many = _kind(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         shown = ",".join(map(str, default)) if many else default
-        text = f"{f.metadata.get('help', '')} (default: {shown})".replace("%", "%%")
+        text = f.metadata.get("help", "")
+        if "default" not in text:
+            text += f" (default: {shown})"
+        text = text.replace("%", "%%")
         kw = dict(default=argparse.SUPPRESS, help=text)
         name = "--" + f.name.replace("_", "-")
         if kind is bool:
