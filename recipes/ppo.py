@@ -172,6 +172,7 @@ def train(cfg: Config) -> dict:
             "actor": models.actor.state_dict(), "critic": models.critic.state_dict(), "optim": optim.state_dict(),
             "norms": checkpoint.norms_state(norms), "rng": torch.get_rng_state(),
             "iteration": iteration, "frames": frames_done, "config": asdict(cfg), "method": method.name,
+            "parts": method.parts,
         }, run.checkpoint)
         waited = time.perf_counter()
     bar.close()

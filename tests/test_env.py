@@ -14,7 +14,7 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_atc.bridge import RemoteError, ServerUnavailable
 from torchrl_atc.envs import ATCEnv
-from torchrl_atc.keys import EVENTS, FLIGHT, GROUP, LOCAL_FEATURES, MASK, REWARD_TERMS, SPEED_UP
+from torchrl_atc.keys import EVENTS, GROUP, LOCAL_FEATURES, MASK, REWARD_TERMS, SPEED_UP
 from torchrl_atc.sim.slots import SlotsExhaustedError
 
 A = GROUP

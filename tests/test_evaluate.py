@@ -55,3 +55,16 @@ def test_evaluate_refuses_an_unknown_method_in_one_line(capsys):
     assert capsys.readouterr().err.strip() == (
         "torchrl-atc: error: unknown methods magic; choose from baseline, local_search, speed_up, slow_down, kbsf, "
         "ppo, ddmarl, ensemble")
+
+
+def test_an_ensemble_is_evaluated_with_the_sub_policies_it_was_trained_with(trained, tmp_path):
+    import shutil
+
+    from torchrl_atc.evaluation.compare import evaluate
+
+    runs, _ = trained
+    alone = tmp_path / "runs"
+    shutil.copytree(runs / "ensemble", alone / "ensemble")  # no kbsf/ or ppo/ runs beside it
+    both = [evaluate(["ensemble"], ["medium"], "validation", 1, root, progress=False)["presets"]["medium"]["ensemble"]
+            for root in (runs, alone)]
+    assert both[0]["per_scenario"] == both[1]["per_scenario"]

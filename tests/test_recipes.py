@@ -45,8 +45,9 @@ def test_recipe_options_come_from_the_config_with_help_and_presets(capsys):
 def test_ablations_recipe_quick(tmp_path, data_dir):
     results = ablations.main(["--quick", "--only", "band", "--out", str(tmp_path)])
     narrow, wide = (results["settings"][s.name]["methods"] for s in ablations.QUESTIONS["band"])
-    # the schedule never leaves the band, so the baseline is the same in both
-    assert wide["baseline"]["reward_per_aircraft"] == narrow["baseline"]["reward_per_aircraft"]
+    # the schedule never leaves the band, so the baseline flies the same days in both (the
+    # environments' slot counts differ with the band, and so the order of float32 sums)
+    assert wide["baseline"]["reward_per_aircraft"] == pytest.approx(narrow["baseline"]["reward_per_aircraft"], rel=1e-9)
     # a wider band lets "speed up" fly faster: more fuel, less lateness
     assert wide["speed up"]["terms_per_aircraft"]["fuel"] < narrow["speed up"]["terms_per_aircraft"]["fuel"]
     assert wide["speed up"]["mean_lateness_min"] < narrow["speed up"]["mean_lateness_min"]

@@ -210,14 +210,14 @@ def fuzz_frames(rng: np.random.Generator, n_slots: int | None, settings: dict):
         (encode(Message(P.SEED, {"seed": 1})), "CONFIGURE first"),
     ]
     bad_settings = [
-        ({"source": "elsa", "split": "test", "bogus": 1}, "unknown session settings"),
-        ({"source": "no-such-source", "split": "test"}, "unknown source"),
-        ({"source": "elsa", "split": "test", "batch": -1}, "batch must be at least 1"),
-        ({"source": "elsa", "split": "test", "batch": 0}, "batch must be at least 1"),
-        ({"source": "elsa", "split": "nope"}, "unknown split"),
-        ({"source": "elsa", "split": "test", "options": {"warp": 9}}, "unknown simulator options"),
-        ({"source": "elsa", "split": "test", "scenarios": [10**6]}, "scenarios must be indices"),
-        ({"source": "elsa", "split": "test", "reward": "nope"}, "unknown reward preset"),
+        ({**settings, "bogus": 1}, "unknown session settings"),
+        ({**settings, "source": "no-such-source"}, "unknown source"),
+        ({**settings, "batch": -1}, "batch must be at least 1"),
+        ({**settings, "batch": 0}, "batch must be at least 1"),
+        ({**settings, "split": "nope"}, "unknown split"),
+        ({**settings, "options": {"warp": 9}}, "unknown simulator options"),
+        ({**settings, "scenarios": [10**6]}, "scenarios must be indices"),
+        ({**settings, "reward": "nope"}, "unknown reward preset"),
         ([1, 2, 3], "Error"),
         ("settings", "Error"),
     ]

@@ -63,14 +63,14 @@ def test_speed_offset_persists_and_is_bounded():
     expected = [V + min(k * cfg.speed_step_mps, cfg.max_speed_offset_mps) for k in range(1, 7)]
     assert speeds == pytest.approx(expected, abs=1e-4)
     r = sim.step(np.array([KEEP]))  # the offset persists
-    assert r.observation.local[0, 2] == pytest.approx(V + cfg.max_speed_offset_mps, abs=1e-4)
+    assert r.observation.local[0, SPEED] == pytest.approx(V + cfg.max_speed_offset_mps, abs=1e-4)
     for _ in range(12):
         r = sim.step(np.array([SLOW_DOWN]))
-    assert r.observation.local[0, 2] == pytest.approx(V - cfg.max_speed_offset_mps, abs=1e-4)
+    assert r.observation.local[0, SPEED] == pytest.approx(V - cfg.max_speed_offset_mps, abs=1e-4)
     # flown distance after 1 + 6 + 1 + 12 = 20 steps: integrate the offsets by hand
     offsets = [5, 10, 15, 20, 20, 20, 20] + [15, 10, 5, 0, -5, -10, -15, -20, -20, -20, -20, -20]
     flown = sum((V + o) * 240.0 for o in offsets)
-    assert r.observation.local[0, 5] == pytest.approx(2_000_000 - flown, abs=1.0)
+    assert r.observation.local[0, TO_GO] == pytest.approx(2_000_000 - flown, abs=1.0)
 
 
 def _crossing(miss_m: float, fl_b: float = 350.0):

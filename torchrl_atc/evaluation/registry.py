@@ -70,7 +70,7 @@ def _ppo_trained(name: str):
     def build(target: Target):
         from torchrl_atc.training import methods
 
-        method = methods.build(name, target.runs, target.preset)
+        method = methods.build(name, target.runs, target.preset, **methods.parts_of(target.run(name)))
         settings = methods.EnvSettings(source=target.source, reward=target.preset)
         return methods.load_trained(settings, method, target.run(name), target.split, list(target.scenarios))
     return build
@@ -93,11 +93,17 @@ PAPER_METHODS = ("baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble"
 
 
 def run_files(method: str, runs: Path, preset: str) -> list[Path]:
-    """The files of training runs a method needs to be evaluated (none for untrained ones)."""
+    """The files of training runs a method needs to be evaluated (none for untrained ones):
+    an ensemble's sub-policies are those its run recorded, else the same preset's runs."""
+    from torchrl_atc.training.methods import parts_of
+
     if method == "kbsf":
         return [RunDir(runs, "kbsf", preset).policy]
     if method == "ensemble":
-        return [RunDir(runs, m, preset).checkpoint for m in ("ensemble", "ppo")] + [RunDir(runs, "kbsf", preset).policy]
+        run = RunDir(runs, "ensemble", preset)
+        parts = parts_of(run)
+        return [run.checkpoint, Path(parts.get("deep_checkpoint", RunDir(runs, "ppo", preset).checkpoint)),
+                Path(parts.get("kbsf_policy", RunDir(runs, "kbsf", preset).policy))]
     if method in ("ppo", "ddmarl"):
         return [RunDir(runs, method, preset).checkpoint]
     return []

@@ -20,14 +20,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from torchrl_atc.keys import EVENTS, REWARD_TERMS
 from torchrl_atc.sim.config import RewardWeights
 from torchrl_atc.sim.kinematics import Trajectory
 from torchrl_atc.sim.routes import Routes
 
 
+TERM_WEIGHTS = {"conflict": "conflict", "congestion": "congestion", "delay": "delay_per_km", "fuel": "fuel_per_mps2"}
+"""The :class:`~torchrl_atc.sim.config.RewardWeights` field that weighs each term."""
+OWN_EVENTS = ("delay_km", "fuel_mps2")
+"""The events of an aircraft's own flight, which only its own speed changes (the others,
+conflict and congestion, depend on who is near whom)."""
+
+
 def weights(reward: RewardWeights) -> np.ndarray:
-    """[4] the weight of each event, in :data:`~torchrl_atc.keys.REWARD_TERMS` order."""
-    return np.array([reward.conflict, reward.congestion, reward.delay_per_km, reward.fuel_per_mps2])
+    """[len(REWARD_TERMS)] the weight of each event, in :data:`~torchrl_atc.keys.REWARD_TERMS` order."""
+    return np.array([getattr(reward, TERM_WEIGHTS[term]) for term in REWARD_TERMS])
 
 
 def others_within(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
@@ -36,42 +44,46 @@ def others_within(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
     return np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
 
 
-def delay_and_fuel(routes: Routes, flight: np.ndarray, dist0_m: np.ndarray, seg0: np.ndarray, traj: Trajectory,
-                   step_s: float, fuel_centre: str) -> tuple[np.ndarray, np.ndarray]:
-    """The events of an aircraft's own flight over one step: (km behind schedule at the
-    step's end, (v − v0)² in (m/s)²), from its state at the step's start (distance flown
-    ``dist0_m``, segment ``seg0``) and its trajectory ``traj`` over the step.
+def own_events(routes: Routes, flight: np.ndarray, dist0_m: np.ndarray, seg0: np.ndarray, traj: Trajectory,
+               step_s: float, reward: RewardWeights) -> np.ndarray:
+    """[A, len(OWN_EVENTS)] the events of each aircraft's own flight over one step, from
+    its state at the step's start (distance flown ``dist0_m``, segment ``seg0``) and its
+    trajectory ``traj`` over the step:
 
-    ``v0`` is the fuel-optimal speed: the scheduled speed of the stretch flown during the
-    step (``fuel_centre="schedule"``), or the route's mean scheduled speed (``"mean"``)."""
+    - ``delay_km``: km behind schedule at the step's end;
+    - ``fuel_mps2``: (v − v0)² in (m/s)², ``v0`` the fuel-optimal speed: the scheduled speed of
+      the stretch flown during the step (``fuel_centre="schedule"``), or the route's mean
+      scheduled speed (``"mean"``).
+    """
     sched = routes.scheduled_distance(flight, traj.t0_s + step_s)
     behind_km = np.maximum(sched - traj.dist_m, 0.0) / 1000.0
-    if fuel_centre == "mean":
+    if reward.fuel_centre == "mean":
         v0 = routes.mean_speed_mps[flight]
     else:  # the scheduled speed over the stretch flown during the step
         d1 = traj.dist_m
         sched_s = routes.scheduled_time(traj.seg, d1) - routes.scheduled_time(seg0, dist0_m)
         v0 = np.where(sched_s > 0, (d1 - dist0_m) / np.where(sched_s > 0, sched_s, 1.0), traj.mean_speed_mps)
-    return behind_km, (traj.mean_speed_mps - v0) ** 2
+    return np.stack((behind_km, (traj.mean_speed_mps - v0) ** 2), axis=-1)
 
 
-def events(conflict: np.ndarray, congested: np.ndarray, delay_km: np.ndarray, fuel_mps2: np.ndarray) -> np.ndarray:
-    """[A, 4] the unweighted events of A aircraft, in :data:`~torchrl_atc.keys.EVENTS` order."""
-    return np.stack((conflict, congested, delay_km, fuel_mps2), axis=-1).astype(np.float64)
+def congested(others_within_rc: np.ndarray, threshold: int) -> np.ndarray:
+    """Whether an aircraft has more than N_c (``threshold``) others within R_c."""
+    return others_within_rc > threshold
+
+
+def events(conflict: np.ndarray, is_congested: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """[A, len(EVENTS)] the unweighted events of A aircraft, in :data:`~torchrl_atc.keys.EVENTS`
+    order: its conflict and congestion flags, and its :func:`own_events`."""
+    named = {"conflict": conflict, "congested": is_congested, **{name: own[:, k] for k, name in enumerate(OWN_EVENTS)}}
+    return np.stack([named[name] for name in EVENTS], axis=-1).astype(np.float64)
 
 
 def terms(event_values: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """[A, 4] the weighted terms of events [A, 4]; the reward is their sum over the last axis."""
+    """[A, len(REWARD_TERMS)] the weighted terms of events; the reward is their sum over the last axis."""
     return event_values * w
 
 
 # --------------------------------------------------------------- look-ahead
-def keep_reward(w: np.ndarray, conflict: np.ndarray, congested: np.ndarray, delay_km: np.ndarray,
-                fuel_mps2: np.ndarray) -> np.ndarray:
-    """[A] each agent's reward when everyone keeps its speed."""
-    return w[0] * conflict + w[1] * congested + w[2] * delay_km + w[3] * fuel_mps2
-
-
 def flagged_change(x: np.ndarray, y: np.ndarray, y_is_agent: np.ndarray, pair_keep: np.ndarray,
                    pair_new: np.ndarray, count_keep: np.ndarray, flag_keep: np.ndarray, threshold: int,
                    n_agents: int, up_new: np.ndarray | None = None, up_keep: np.ndarray | None = None) -> np.ndarray:
@@ -98,9 +110,10 @@ def flagged_change(x: np.ndarray, y: np.ndarray, y_is_agent: np.ndarray, pair_ke
 
 
 def deviation_reward(keep_total: np.ndarray, w: np.ndarray, d_conflict: np.ndarray, d_congested: np.ndarray,
-                     delay_km: np.ndarray, fuel_mps2: np.ndarray, keep_delay_km: np.ndarray,
-                     keep_fuel_mps2: np.ndarray) -> np.ndarray:
+                     own: np.ndarray, own_keep: np.ndarray) -> np.ndarray:
     """[A] the summed reward of each agent's scenario when that agent deviates: the
-    everyone-keeps total plus the weighted changes of the events."""
-    d_own = w[2] * (delay_km - keep_delay_km) + w[3] * (fuel_mps2 - keep_fuel_mps2)
-    return keep_total + w[0] * d_conflict + w[1] * d_congested + d_own
+    everyone-keeps total plus the weighted changes of its flags (``d_*``, from
+    :func:`flagged_change`) and of its own events (``own`` against ``own_keep``)."""
+    at = {name: w[EVENTS.index(name)] for name in EVENTS}
+    d_own = sum(at[name] * (own[:, k] - own_keep[:, k]) for k, name in enumerate(OWN_EVENTS))
+    return keep_total + at["conflict"] * d_conflict + at["congested"] * d_congested + d_own

@@ -23,7 +23,7 @@ import numpy as np
 
 from torchrl_atc.data.flightplan import FlightPlans
 from torchrl_atc.geodesy import EARTH_RADIUS_M
-from torchrl_atc.keys import KEEP, N_ACTIONS
+from torchrl_atc.keys import EVENTS, KEEP, N_ACTIONS
 from torchrl_atc.sim import reward
 from torchrl_atc.sim.config import SimConfig
 from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
@@ -50,17 +50,17 @@ class Transition:
     @property
     def conflict(self) -> np.ndarray:
         """[A] bool, lost separation with someone during the step."""
-        return self.events[:, 0] > 0
+        return self.events[:, EVENTS.index("conflict")] > 0
 
     @property
     def congested(self) -> np.ndarray:
         """[A] bool, more than N_c others within R_c at the step's end."""
-        return self.events[:, 1] > 0
+        return self.events[:, EVENTS.index("congested")] > 0
 
     @property
     def delay_km(self) -> np.ndarray:
         """[A] distance behind the schedule at the step's end."""
-        return self.events[:, 2]
+        return self.events[:, EVENTS.index("delay_km")]
 
 
 @dataclass
@@ -169,7 +169,7 @@ class Simulator:
         traj = self._fly(present, offset[present])
         conflict, pairs_per_scenario = self._conflicts(present, traj)
         n_a = len(agents)
-        own = self._delay_and_fuel(agents, traj.head(n_a))
+        own = self._own_events(agents, traj.head(n_a))
 
         self.offset_mps = offset
         self.dist_m[present] = traj.dist_m
@@ -186,8 +186,9 @@ class Simulator:
         obs, within_rc = self._observe(end[stay], traj.altitude_m[stay, -1])
         congested = np.zeros(n_a, dtype=bool)
         still = ~traj.left[:n_a]
-        congested[still] = within_rc[np.searchsorted(self.active_ids, agents[still])] > self.config.congestion_threshold
-        events = reward.events(conflict[:n_a], congested, *own)
+        within = within_rc[np.searchsorted(self.active_ids, agents[still])]
+        congested[still] = reward.congested(within, self.config.congestion_threshold)
+        events = reward.events(conflict[:n_a], congested, own)
         terms = reward.terms(events, reward.weights(self.config.reward))
         transition = Transition(
             ids=agents,
@@ -246,15 +247,15 @@ class Simulator:
         rc = chord_m(cfg.congestion_radius_m)
         in_keep = up[KEEP][gi] & up[KEEP][gj] & (_chord(end[KEEP][gi], end[KEEP][gj]) <= rc)
         count_keep = np.bincount(gi, in_keep, n) + np.bincount(gj, in_keep, n)
-        cong_keep = up[KEEP] & (count_keep > cfg.congestion_threshold)
+        cong_keep = up[KEEP] & reward.congested(count_keep, cfg.congestion_threshold)
         gx, gy = np.concatenate((gi, gj)), np.concatenate((gj, gi))
         gsel = gx < n_a
         gx, gy = gx[gsel], gy[gsel]
         in_xy = np.concatenate((in_keep, in_keep))[gsel]
         gy_agent = gy < n_a
 
-        own_keep = self._delay_and_fuel(agents, keep.head(n_a))
-        base = reward.keep_reward(w, flag_keep[:n_a], cong_keep[:n_a], *own_keep)
+        own_keep = self._own_events(agents, keep.head(n_a))
+        base = reward.terms(reward.events(flag_keep[:n_a], cong_keep[:n_a], own_keep), w).sum(axis=1)
         total_keep = np.bincount(sc[:n_a], base, self.n_scenarios)
         out = np.empty((n_a, N_ACTIONS))
         for action, traj in enumerate(trajs):
@@ -266,8 +267,8 @@ class Simulator:
             in_new = up[action][gx] & up[KEEP][gy] & (_chord(end[action][gx], end[KEEP][gy]) <= rc)
             d_cong = reward.flagged_change(gx, gy, gy_agent, in_xy, in_new, count_keep, cong_keep,
                                            cfg.congestion_threshold, n_a, up_new=up[action], up_keep=up[KEEP])
-            own = self._delay_and_fuel(agents, traj.head(n_a))
-            out[:, action] = reward.deviation_reward(total_keep[sc[:n_a]], w, d_conf, d_cong, *own, *own_keep)
+            own = self._own_events(agents, traj.head(n_a))
+            out[:, action] = reward.deviation_reward(total_keep[sc[:n_a]], w, d_conf, d_cong, own, own_keep)
         return out
 
     # ---------------------------------------------------------------- internals
@@ -356,10 +357,10 @@ class Simulator:
         flag = (np.bincount(i, lost, n) + np.bincount(j, lost, n)) > 0
         return flag, np.bincount(sc[i[lost]], minlength=self.n_scenarios)
 
-    def _delay_and_fuel(self, ids: np.ndarray, traj: Trajectory):
-        """The own-flight events of ``ids`` over the step ``traj`` (see :func:`reward.delay_and_fuel`)."""
-        return reward.delay_and_fuel(self.routes, self.flight_of[ids], self.dist_m[ids], self.seg[ids], traj,
-                                     self.config.step_s, self.config.reward.fuel_centre)
+    def _own_events(self, ids: np.ndarray, traj: Trajectory) -> np.ndarray:
+        """The own-flight events of ``ids`` over the step ``traj`` (see :func:`reward.own_events`)."""
+        return reward.own_events(self.routes, self.flight_of[ids], self.dist_m[ids], self.seg[ids], traj,
+                                 self.config.step_s, self.config.reward)
 
     def _observe(self, unit: np.ndarray | None = None, alt: np.ndarray | None = None):
         """Observation of the active aircraft, and how many others are within R_c of each.

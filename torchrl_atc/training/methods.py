@@ -56,6 +56,7 @@ class Method:
     norm_keys: list[tuple]  # (in_key, out_key) of each masked ObservationNorm fitted for it
     make_models: Callable[[TransformedEnv], Models]
     fixed_norms: list = field(default_factory=list)  # ObservationNorms that are not fitted here
+    parts: dict = field(default_factory=dict)  # files of frozen sub-policies, recorded in the checkpoint
 
 
 @dataclass(frozen=True)
@@ -94,7 +95,8 @@ def fit_norms(settings: EnvSettings, method: Method, n: int, seed: int, steps: i
 
 def load_trained(settings: EnvSettings, method: Method, run: RunDir, split: str, scenarios: list[int], seed: int = 0):
     """(env, policy) of a method trained into ``run``: its observation norms and trained
-    actor restored from the checkpoint, frozen parts reloaded."""
+    actor restored from the checkpoint, frozen parts reloaded (``method`` built on the parts
+    the run recorded, :func:`parts_of`)."""
     state = checkpoint.load(run.checkpoint)
     norms = checkpoint.norms_from_state(state["norms"], method.norm_keys)
     env = make_env(settings, method, split, len(scenarios), seed, norms, scenarios=scenarios)
@@ -165,11 +167,17 @@ def ensemble(kbsf_policy: str | Path, deep_checkpoint: str | Path) -> Method:
     observation norm comes with it."""
     deep_norm = checkpoint.norms_from_state(checkpoint.load(deep_checkpoint)["norms"], deep_marl().norm_keys)
     return Method("ensemble", _ensemble_transforms, [(KBSF_OBSERVATION, KBSF_OBSERVATION)],
-                  partial(_ensemble_models, str(kbsf_policy), str(deep_checkpoint)), fixed_norms=deep_norm)
+                  partial(_ensemble_models, str(kbsf_policy), str(deep_checkpoint)), fixed_norms=deep_norm,
+                  parts={"kbsf_policy": str(kbsf_policy), "deep_checkpoint": str(deep_checkpoint)})
 
 
 PPO_METHODS = ("ppo", "ddmarl", "ensemble")
 """The methods trained by ``recipes/ppo.py``."""
+
+
+def parts_of(run: RunDir) -> dict:
+    """The sub-policy files a trained run was trained with (none but for the ensemble)."""
+    return checkpoint.load(run.checkpoint).get("parts", {}) if run.checkpoint.is_file() else {}
 
 
 def build(name: str, runs: str | Path, preset: str, kbsf_policy: str | Path | None = None,
