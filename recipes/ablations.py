@@ -37,7 +37,7 @@ from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.evaluation.report import table
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, ScheduledBaseline
-from torchrl_atc.objectives.kbsf import KBSFModel, collect_random_transitions
+from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,7 @@ def run_setting(setting: Setting, budget: Budget, source: str, seed: int = 0) ->
         "local search": fly(LocalSearch(), "test", budget.test_scenarios, lookahead=True),
     }
     make_env = partial(ATCEnv, source, split="train", num_scenarios=budget.collect_scenarios, **env_kw)
-    model = KBSFModel(collect_random_transitions(make_env, budget.samples, seed=seed), budget.states, seed)
+    model = KBSFModel(collect_transitions(make_env, budget.samples, seed=seed), budget.states, seed)
     validation = {}
     for width in budget.widths:
         policy = model.fit(width).policy

@@ -4,12 +4,12 @@
     python recipes/kbsf.py --quick         # a one-minute smoke run
     python recipes/kbsf.py --reward low --widths 1,3,10
 
-1. Collect random-policy transitions on training scenarios (a TorchRL Collector).
+1. Collect transitions of a behaviour policy (random, as the paper) on training scenarios (a TorchRL Collector).
 2. Standardise the KBSF features and pick representative states by k-means.
 3. For each kernel width (the paper: a grid from 0.001 to 1000), build the kernel MDP,
    solve it by policy iteration and fly the validation scenarios with its greedy policy.
 4. Keep the best width; save the policy (tensors only) and every candidate's score.
-5. Compare it with the scheduled baseline and local search on the validation scenarios.
+5. Compare it with the scheduled baseline, local search and the constant policies on the validation scenarios.
 
 Outputs go to <runs>/kbsf/<reward>/: kbsf.pt, grid.json, summary.json, and the logger's files.
 """
@@ -28,8 +28,9 @@ from tqdm import tqdm
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
-from torchrl_atc.modules.reference import LocalSearch, ScheduledBaseline
-from torchrl_atc.objectives.kbsf import KBSFModel, collect_random_transitions, width_grid
+from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
+from torchrl_atc.modules.reference import ConstantAction, LocalSearch, Perturbed, ScheduledBaseline
+from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions, width_grid
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
 
@@ -48,6 +49,13 @@ class Config:
                                                         "(the paper's grid from 0.001 to 1000)")
     validation_scenarios: int = option(4, "validation scenarios that score each width")
     collect_scenarios: int = option(16, "scenarios stepped at once while collecting")
+    features: str = option("compact", "the state KBSF works on: compact (lateness, speed offset, distance to go "
+                                      "and the most threatening neighbour) or raw (every local and neighbour feature)",
+                           choices=("compact", "raw"))
+    behaviour: str = option("random", "the policy that samples transitions: random, or speed_up / local_search "
+                                      "with a random action at --epsilon of the aircraft-steps",
+                            choices=("random", "speed_up", "local_search"))
+    epsilon: float = option(0.5, "share of random actions of a speed_up or local_search behaviour")
     seed: int = option(0, "seed of everything random")
     logger: str = option("csv", "TorchRL logger: csv, tensorboard, wandb or mlflow")
 
@@ -62,15 +70,16 @@ def fit(cfg: Config) -> dict:
     logger = run.logger(cfg.logger)
     torch.manual_seed(cfg.seed)
 
-    # 1. random-policy transitions on training scenarios
+    # 1. transitions of the behaviour policy (random by default) on training scenarios
     start = time.perf_counter()
     make_env = partial(ATCEnv, cfg.source, split="train", num_scenarios=cfg.collect_scenarios,
-                       reward=cfg.reward, backend="inproc", seed=cfg.seed)
-    samples = collect_random_transitions(make_env, cfg.samples, seed=cfg.seed, progress=True)
+                       reward=cfg.reward, backend="inproc", seed=cfg.seed, lookahead=cfg.behaviour == "local_search")
+    samples = collect_transitions(make_env, cfg.samples, seed=cfg.seed, progress=True, policy=behaviour(cfg),
+                                  features=cfg.features)
     collect_s = time.perf_counter() - start
 
     # 2. standardisation and representative states
-    model = KBSFModel(samples, n_states=cfg.states, seed=cfg.seed)
+    model = KBSFModel(samples, n_states=cfg.states, seed=cfg.seed, features=cfg.features)
     print(f"{len(samples)} transitions in {collect_s:.1f} s; k-means to {len(model.centres)} states in {model.kmeans_seconds:.1f} s")
 
     # 3. grid search over the kernel width on validation scenarios
@@ -98,20 +107,21 @@ def fit(cfg: Config) -> dict:
     checkpoint.save(best_policy.state_dict(), run.policy)
     run.grid.write_text(json.dumps(grid, indent=2))
 
-    # 5. against the paper's two simplest benchmarks on the same scenarios
-    baseline, local = validation_reward(ScheduledBaseline()), validation_reward(LocalSearch())
+    # 5. against the paper's two simplest benchmarks and the constant policies, on the same scenarios
+    references = {"baseline": ScheduledBaseline(), "local_search": LocalSearch(),
+                  "speed_up": ConstantAction(SPEED_UP), "slow_down": ConstantAction(SLOW_DOWN)}
+    scores = {name: validation_reward(policy) for name, policy in references.items()}
+    scores["kbsf"] = best["validation_reward_per_aircraft"]
     validation.close()
+    base = scores["baseline"]
     summary = {
         "config": asdict(cfg),
         "source": validation.layout["source"],
         "samples": len(samples),
         "best_width": best["width"],
-        "validation_reward_per_aircraft": {"baseline": baseline, "local_search": local,
-                                           "kbsf": best["validation_reward_per_aircraft"]},
-        "gain_over_baseline_percent": {
-            name: 100 * (value - baseline) / abs(baseline)
-            for name, value in (("local_search", local), ("kbsf", best["validation_reward_per_aircraft"]))
-        },
+        "validation_reward_per_aircraft": scores,
+        "gain_over_baseline_percent": {name: 100 * (value - base) / abs(base) for name, value in scores.items()},
+        "beats_best_constant": scores["kbsf"] > max(scores["speed_up"], scores["slow_down"], base),
         "collect_seconds": collect_s,
         "kmeans_seconds": model.kmeans_seconds,
     }
@@ -119,6 +129,14 @@ def fit(cfg: Config) -> dict:
     print(json.dumps(summary["validation_reward_per_aircraft"], indent=2))
     print(f"best width {best['width']:g}; policy, grid and summary in {run.path}/")
     return summary
+
+
+def behaviour(cfg: Config):
+    """The behaviour policy of the samples (None: TorchRL's random policy)."""
+    if cfg.behaviour == "random":
+        return None
+    base = ConstantAction(SPEED_UP) if cfg.behaviour == "speed_up" else LocalSearch()
+    return Perturbed(base, cfg.epsilon, cfg.seed)
 
 
 def main(argv: list[str] | None = None) -> dict:

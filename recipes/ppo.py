@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import partial
 
 import torch
@@ -38,11 +38,12 @@ from tqdm import tqdm
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.keys import MASK
-from torchrl_atc.modules.ppo import normalise_advantage, ppo_loss
+from torchrl_atc.modules.ppo import aircraft_transitions, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
-from torchrl_atc.training import checkpoint, methods
+from torchrl_atc.sim import planning
+from torchrl_atc.training import checkpoint, imitation, methods
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.training.metrics import DayReturns, batch_metrics
+from torchrl_atc.training.metrics import DayTotals, batch_metrics
 
 
 @dataclass
@@ -57,20 +58,35 @@ class Config:
     runs: str = option("logs", "folder of the runs: this one goes to <runs>/<method>/<reward>/")
     kbsf: str | None = option(None, "ensemble: the KBSF policy (default: <runs>/kbsf/<reward>/kbsf.pt)")
     deep: str | None = option(None, "ensemble: the deep MARL checkpoint (default: <runs>/ppo/<reward>/checkpoint.pt)")
+    features: str = option("all", "ppo's observation: all features, or paper (the paper's state, without the "
+                                  "speed offset, relative positions and closest approaches)", choices=("all", "paper"))
     scenarios_per_env: int = option(4, "scenarios each environment steps at once")
     workers: int = option(1, "collector processes, each with its own simulator server")
     steps_per_batch: int = option(60, "environment steps per scenario per iteration")
     frames: int = option(40_000, "environment steps (scenario-steps) to train on")
     epochs: int = option(4, "passes over each batch")
-    minibatch: int = option(128, "environment steps per minibatch (each holds every slot)")
+    minibatch: int = option(128, "transitions per minibatch (the paper's 128, in units of --minibatch-of)")
+    minibatch_of: str = option("aircraft", "what a minibatch samples: aircraft (one aircraft's transition each, as "
+                                           "RLlib counts agent steps) or steps (environment steps, every slot)",
+                               choices=("aircraft", "steps"))
     lr: float = option(5e-4, "Adam learning rate (the paper's)")
     clip: float = option(0.3, "PPO clip ε (the paper's)")
     gamma: float = option(0.99, "discount (the paper's)")
     lmbda: float = option(0.95, "GAE λ (a choice: the usual value)")
     entropy: float = option(0.01, "entropy bonus coefficient")
     reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)")
+    teacher: str = option("none", "start from the planner's demonstrations (planner: behaviour cloning of the "
+                                  "receding-horizon planner's actions before PPO) or not (none)",
+                          choices=("none", "planner"))
+    teacher_days: int = option(24, "scenario-days the planner flies for the demonstrations")
+    teacher_epsilon: float = option(0.2, "share of random actions while the planner demonstrates")
+    teacher_epochs: int = option(10, "behaviour-cloning passes over the demonstrations")
+    critic_warmup: int = option(0, "first iterations that train only the critic (so that a cloned actor meets "
+                                   "advantages that mean something)")
     validation_scenarios: int = option(4, "validation scenarios flown after training")
     seed: int = option(0, "seed of everything random")
+    threads: int = option(1, "torch threads of the learner: the simulator servers run in processes of their own, "
+                             "and small networks gain nothing from more")
     logger: str = option("csv", "TorchRL logger: csv, tensorboard, wandb or mlflow")
     resume: bool = option(False, "continue from the run's checkpoint")
 
@@ -82,8 +98,9 @@ QUICK = dict(frames=4_800, steps_per_batch=40, scenarios_per_env=4, epochs=3, va
 def train(cfg: Config) -> dict:
     """Train ``cfg.method`` with PPO, checkpointing every iteration; returns the summary."""
     run = RunDir(cfg.runs, cfg.method, cfg.reward).create()
+    torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    method = methods.build(cfg.method, cfg.runs, cfg.reward, cfg.kbsf, cfg.deep)
+    method = methods.build(cfg.method, cfg.runs, cfg.reward, cfg.kbsf, cfg.deep, cfg.features)
     settings = methods.EnvSettings(source=cfg.source, reward=cfg.reward)
 
     # Environments: the method's observation, normalised over real aircraft
@@ -92,14 +109,22 @@ def train(cfg: Config) -> dict:
 
     # Models and loss
     models = method.make_models(probe)
-    n_flights = probe.base_env.layout["flights"]
+    n_flights, n_slots = probe.base_env.layout["flights"], probe.base_env.n_slots
     probe.close()
     loss, gae = ppo_loss(models.actor, models.critic, clip_epsilon=cfg.clip, entropy_coeff=cfg.entropy,
                          gamma=cfg.gamma, lmbda=cfg.lmbda)
     loss.set_keys(action=models.action_key, sample_log_prob=models.log_prob_key)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
 
-    iteration, frames_done = 0, 0
+    iteration, frames_done, clone_losses = 0, 0, []
+    if cfg.teacher == "planner" and not (cfg.resume and run.checkpoint.exists()):
+        # A start from the planner's actions: its demonstrations, cloned into the actor
+        teaching = replace(settings, plan_horizon=planning.HORIZON)
+        demo_env = partial(methods.make_env, teaching, method, "train", cfg.scenarios_per_env, cfg.seed + 500, norms)
+        data = imitation.demonstrations(demo_env, cfg.teacher_days, cfg.teacher_epsilon, cfg.seed,
+                                        keys=models.actor.in_keys)
+        clone_losses = imitation.clone(models.actor, data, cfg.teacher_epochs, 256, cfg.lr, cfg.seed)
+        print(f"cloned {len(data)} planner decisions: cross-entropy {clone_losses[0]:.3f} -> {clone_losses[-1]:.3f}")
     if cfg.resume and run.checkpoint.exists():
         state = checkpoint.load(run.checkpoint)
         models.actor.load_state_dict(state["actor"])
@@ -121,10 +146,11 @@ def train(cfg: Config) -> dict:
         collector = Collector(env_fns[0], models.policy, frames_per_batch=frames_per_batch, total_frames=remaining)
     else:
         collector = MultiSyncCollector(env_fns, models.policy, frames_per_batch=frames_per_batch, total_frames=remaining)
-    buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
+    capacity = frames_per_batch * (n_slots if cfg.minibatch_of == "aircraft" else 1)
+    buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), sampler=SamplerWithoutReplacement(),
                           batch_size=cfg.minibatch)
     logger = run.logger(cfg.logger)
-    days = DayReturns(cfg.scenarios_per_env * cfg.workers, n_flights, cfg.reward_scale)
+    days = DayTotals(cfg.scenarios_per_env * cfg.workers, n_flights, cfg.reward_scale)
 
     timing = {"collect_seconds": 0.0, "update_seconds": 0.0, "aircraft_steps": 0}
     bar = tqdm(total=cfg.frames, initial=frames_done, desc=f"{method.name} frames")
@@ -139,19 +165,21 @@ def train(cfg: Config) -> dict:
             gae(batch)
         normalise_advantage(batch)
         buffer.empty()
-        buffer.extend(batch.reshape(-1))
+        buffer.extend(aircraft_transitions(batch) if cfg.minibatch_of == "aircraft" else batch.reshape(-1))
 
         # Epochs of minibatches
         losses = []
         for _ in range(cfg.epochs):
             for minibatch in buffer:
                 parts = loss(minibatch)
-                total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
+                total = parts["loss_critic"]
+                if iteration >= cfg.critic_warmup:
+                    total = total + parts["loss_objective"] + parts["loss_entropy"]
                 optim.zero_grad()
                 total.backward()
-                torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
+                grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
                 optim.step()
-                losses.append({k: v.item() for k, v in parts.items() if v.numel() == 1})
+                losses.append({k: v.item() for k, v in parts.items() if v.numel() == 1} | {"grad_norm": grad_norm.item()})
         collector.update_policy_weights_()
         iteration += 1
         frames_done += batch.numel()
@@ -160,14 +188,16 @@ def train(cfg: Config) -> dict:
         # Logs and a checkpoint
         aircraft_steps = int(batch.get(MASK).sum())
         metrics = batch_metrics(batch, cfg.reward_scale) | {k: sum(d[k] for d in losses) / len(losses) for k in losses[0]}
+        metrics["gradient_steps"] = len(losses)
         metrics["update_seconds"] = time.perf_counter() - t0
         metrics["aircraft_steps_per_s"] = aircraft_steps / (time.perf_counter() - waited)
         timing["update_seconds"] += metrics["update_seconds"]
         timing["aircraft_steps"] += aircraft_steps
         for name, value in metrics.items():
             logger.log_scalar(name, value, step=frames_done)
-        for value in days.update(batch):
-            logger.log_scalar("day_reward_per_aircraft", value, step=frames_done)
+        for name, values in days.update(batch).items():
+            for value in values:
+                logger.log_scalar(name, value, step=frames_done)
         checkpoint.save({
             "actor": models.actor.state_dict(), "critic": models.critic.state_dict(), "optim": optim.state_dict(),
             "norms": checkpoint.norms_state(norms), "rng": torch.get_rng_state(),
@@ -187,7 +217,7 @@ def train(cfg: Config) -> dict:
     env.close()
     add_gains(validation)
     summary = {"method": method.name, "config": asdict(cfg), "iterations": iteration, "frames": frames_done,
-               "checkpoint": str(run.checkpoint)} | timing | {"validation": validation}
+               "checkpoint": str(run.checkpoint), "clone_losses": clone_losses} | timing | {"validation": validation}
     run.write_summary(summary)
     print(json.dumps({name: round(row["reward_per_aircraft"], 1) for name, row in validation.items()}))
     print(f"checkpoint, logs and summary in {run.path}/")

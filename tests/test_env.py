@@ -264,3 +264,22 @@ def test_reward_weights_of_ones_own_cross_the_bridge_and_events_stay_unweighted(
     assert medium_events[EVENTS.index("conflict")] > 0 and medium_events[EVENTS.index("fuel_mps2")] > 0
     with pytest.raises(RemoteError, match="unknown reward weights \\['fuel'\\]"):
         make_env(reward={"fuel": -0.04}, backend="spawn")
+
+
+def test_a_feature_subset_is_selected_by_name(make_env):
+    from torchrl_atc.envs.transforms import deep_observation
+    from torchrl_atc.keys import LOCAL, NEIGHBOUR_FEATURES, NEIGHBOURS, OBSERVATION
+
+    env = TransformedEnv(make_env(), deep_observation(with_grids=False, local=("lateness_s", "speed_mps"),
+                                                      neighbours=("distance_m",)))
+    check_env_specs(env)
+    td = env.rollout(20, break_when_any_done=False)
+    obs, local, neighbours = td[OBSERVATION], td[LOCAL], td[NEIGHBOURS]
+    n = neighbours.shape[-2]
+    assert obs.shape[-1] == 2 + n
+    torch.testing.assert_close(obs[..., 0], local[..., LOCAL_FEATURES.index("lateness_s")])
+    torch.testing.assert_close(obs[..., 1], local[..., LOCAL_FEATURES.index("speed_mps")])
+    torch.testing.assert_close(obs[..., 2:], neighbours[..., NEIGHBOUR_FEATURES.index("distance_m")])
+    env.close()
+    with pytest.raises(ValueError, match="unknown features \\['bearing'\\]"):
+        deep_observation(local=("bearing",))

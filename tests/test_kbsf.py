@@ -151,3 +151,37 @@ def test_local_search_beats_the_baseline_and_kbsf_beats_random(validation_env):
     # the margins are several times the spread between random seeds
     assert local > baseline + 0.05 * abs(baseline)
     assert kbsf > random + 0.08 * abs(random)
+
+
+def test_the_compact_state_reads_the_most_threatening_neighbour():
+    from torchrl_atc.keys import LOCAL_FEATURES, NEIGHBOUR_FEATURES
+    from torchrl_atc.modules.kbsf import KBSF_FEATURES, MISS_CAP_M, kbsf_features
+
+    local = torch.zeros(1, len(LOCAL_FEATURES))
+    local[0, LOCAL_FEATURES.index("lateness_s")] = 120.0
+    far = dict(distance_m=900e3, range_rate_mps=0.0, altitude_diff_m=0.0, along_m=900e3, across_m=0.0,
+               closest_approach_s=0.0, closest_approach_m=900e3, closest_approach_faster_m=900e3,
+               closest_approach_slower_m=900e3)
+    rows = [dict(far), dict(far), dict(far), dict(far)]
+    rows[1].update(closest_approach_s=600.0, closest_approach_m=8000.0, closest_approach_faster_m=11000.0,
+                   closest_approach_slower_m=5000.0)  # the threat: speeding up helps
+    rows[2].update(closest_approach_s=300.0, closest_approach_m=2000.0, altitude_diff_m=1500.0)  # closer, but 5000 ft apart
+    rows[3].update(closest_approach_s=3000.0, closest_approach_m=0.0)  # head-on, but 50 min away
+    neighbours = torch.tensor([[[r[n] for n in NEIGHBOUR_FEATURES] for r in rows]])
+    state = dict(zip(KBSF_FEATURES, kbsf_features(local, neighbours)[0].tolist()))
+    assert state["lateness_s"] == 120.0
+    assert state["threat_closest_approach_m"] == 8000.0 and state["threat_closest_approach_s"] == 600.0
+    assert state["threat_faster_gain_m"] == 3000.0 and state["threat_slower_gain_m"] == -3000.0
+    alone = dict(zip(KBSF_FEATURES, kbsf_features(local, neighbours[:, [0]])[0].tolist()))
+    assert alone["threat_closest_approach_m"] == MISS_CAP_M and alone["threat_faster_gain_m"] == 0.0
+
+
+def test_a_perturbed_policy_takes_random_actions_at_its_rate():
+    from torchrl_atc.keys import ACTION, MASK, SPEED_UP
+    from torchrl_atc.modules.reference import ConstantAction, Perturbed
+
+    td = TensorDict({MASK: torch.ones(50, 200, dtype=torch.bool)}, batch_size=[50])
+    action = Perturbed(ConstantAction(SPEED_UP), epsilon=0.3, seed=1)(td)[ACTION]
+    share = torch.bincount(action.flatten(), minlength=3).double() / action.numel()
+    # 70 % speed up, and the random 30 % spread evenly over the three actions
+    assert share.tolist() == pytest.approx([0.1, 0.1, 0.8], abs=0.01)

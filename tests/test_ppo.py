@@ -10,12 +10,12 @@ import ppo
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.envs.transforms import deep_observation
 from torchrl_atc.evaluation import fly_days
-from torchrl_atc.keys import ACTION, MASK, OBSERVATION, REWARD
+from torchrl_atc.keys import ACTION, EVENT_VALUES, EVENTS, FLIGHT, MASK, OBSERVATION, REWARD
 from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION
-from torchrl_atc.modules.ppo import KEYS, normalise_advantage, ppo_loss, shared_actor, shared_critic
+from torchrl_atc.modules.ppo import KEYS, aircraft_transitions, normalise_advantage, ppo_loss, shared_actor, shared_critic
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.training.metrics import DayReturns
+from torchrl_atc.training.metrics import DayTotals
 
 
 def _grads(loss, gae, batch):
@@ -60,17 +60,35 @@ def test_padded_slots_change_no_gradient(synthetic_day):
     assert any(not torch.allclose(g, h) for g, h in zip(reference, _grads(loss, gae, moved)))
 
 
-def test_day_returns_add_up_whole_days_per_row():
+def test_day_totals_add_up_whole_days_per_row():
     reward = torch.tensor([[[2.0, 9.0], [1.0, 1.0], [3.0, 0.0]], [[1.0, 1.0], [4.0, 4.0], [5.0, 5.0]]])  # [2, 3, S=2]
     mask = torch.tensor([[[True, False], [True, True], [True, False]], [[True, True]] * 3])
     done = torch.tensor([[False, True, False], [False, False, True]])
-    batch = TensorDict({MASK: mask, ("next", *REWARD): reward.unsqueeze(-1) * 0.01, ("next", "done"): done.unsqueeze(-1)},
-                       batch_size=[2, 3])
-    days = DayReturns(rows=2, n_flights=4, reward_scale=0.01)
+    events = torch.zeros(2, 3, 2, len(EVENTS))
+    events[0, 1, :, EVENTS.index("conflict")] = 1.0  # both slots of row 0 lose separation at t=1
+    events[1, 0, 1, EVENTS.index("conflict")] = 1.0
+    events[0, 0, 1, EVENTS.index("conflict")] = 1.0  # an empty slot: never counted
+    batch = TensorDict({MASK: mask, ("next", *REWARD): reward.unsqueeze(-1) * 0.01, ("next", "done"): done.unsqueeze(-1),
+                        ("next", *EVENT_VALUES): events}, batch_size=[2, 3])
+    days = DayTotals(rows=2, n_flights=4, reward_scale=0.01)
     # row 0: (2 + 1 + 1) / 4 ends at t=1, then 3 carries over; row 1: (2 + 8 + 10) / 4 ends at t=2
-    assert days.update(batch) == pytest.approx([1.0, 5.0])
-    assert days.running.tolist() == pytest.approx([3.0, 0.0])
-    assert days.update(batch) == pytest.approx([(3 + 4) / 4, 5.0])
+    ended = days.update(batch)
+    assert ended["day_reward_per_aircraft"] == pytest.approx([1.0, 5.0])
+    assert ended["day_losses_of_separation"] == [2.0, 1.0]
+    assert days.running[:, 0].tolist() == pytest.approx([3.0, 0.0])
+    assert days.update(batch)["day_reward_per_aircraft"] == pytest.approx([(3 + 4) / 4, 5.0])
+
+
+def test_minibatches_of_aircraft_hold_the_real_aircraft_only(synthetic_day):
+    env = ATCEnv(synthetic_day, split="train", num_scenarios=2, backend="inproc")
+    env.set_seed(0)
+    batch = env.rollout(30, break_when_any_done=False)
+    env.close()
+    mask = batch.get(MASK)
+    flat = aircraft_transitions(batch)
+    assert flat.batch_size == (int(mask.sum()),) and flat.get(MASK).all()
+    torch.testing.assert_close(flat.get(ACTION), batch.get(ACTION)[mask])
+    assert set(flat.get(FLIGHT).tolist()) == set(batch.get(FLIGHT)[mask].tolist()) and (flat.get(FLIGHT) >= 0).all()
 
 
 def test_a_checkpoint_keeps_the_run_and_resume_trains_on_from_it(synthetic_day, tmp_path):
@@ -152,3 +170,24 @@ def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(trained):
     # the sub-policies are frozen: only the arbitrator and its critic train
     assert all(not p.requires_grad for p in models.frozen["kbsf"].parameters())
     assert all(not p.requires_grad for p in models.frozen["deep"].parameters())
+
+
+def test_the_actor_learns_the_planners_actions_from_its_demonstrations(synthetic_day):
+    from functools import partial
+
+    from torchrl_atc.keys import PLAN
+    from torchrl_atc.training import imitation
+
+    settings = methods.EnvSettings(source=synthetic_day, plan_horizon=5)
+    method = methods.deep_marl()
+    norms = methods.fit_norms(settings, method, 2, seed=0, steps=40)
+    make_env = partial(methods.make_env, settings, method, "train", 2, 0, norms)
+    data = imitation.demonstrations(make_env, days=4, epsilon=0.2, seed=0, keys=[OBSERVATION])
+    assert set(data.get(PLAN).unique().tolist()) == {0, 1, 2}  # the planner uses every action here
+    torch.manual_seed(0)
+    actor = shared_actor(data.get(OBSERVATION).shape[-1])
+    losses = imitation.clone(actor, data, epochs=8, minibatch=128, lr=1e-3, seed=0)
+    assert losses[-1] < 0.8 * losses[0]
+    agree = (actor.get_dist(data).probs.argmax(-1) == data.get(PLAN)).double().mean().item()
+    majority = torch.bincount(data.get(PLAN)).max().item() / len(data)
+    assert agree > majority + 0.05  # it has learned more than the planner's most common action

@@ -17,6 +17,7 @@ from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import (ACTIONS, EVENTS, GRID_COUNTS, LOCAL, LOCAL_FEATURES, NEIGHBOUR_FEATURES, NEIGHBOURS,
                               REWARD_TERM_VALUES)
+from torchrl_atc.modules.kbsf import KBSF_FEATURES
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch
 from torchrl_atc.record import RolloutRecorder, kbsf_transitions, read_records, read_steps
 from torchrl_atc.record.mcap_log import decimals
@@ -116,7 +117,7 @@ def test_recorded_transitions_feed_kbsf(recorded):
     samples = kbsf_transitions(path)
     last = sum(len(seq[-1]) for seq in read_steps(path).values())
     assert len(samples) == scores.aircraft_steps.sum() - last  # every step but each day's last
-    assert samples.state.shape[1] == len(LOCAL_FEATURES) + 4 * len(NEIGHBOUR_FEATURES) and samples.terminal.any()
+    assert samples.state.shape[1] == len(KBSF_FEATURES) and samples.terminal.any()
     assert (samples.next_state[samples.terminal] == 0).all()
 
 

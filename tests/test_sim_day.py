@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from torchrl_atc.data import ScenarioSet, load_source
-from torchrl_atc.keys import KEEP
+from torchrl_atc.keys import KEEP, SPEED_UP
 from torchrl_atc.sim import SimConfig, Simulator
 from torchrl_atc.sim.rollout import rollout
 
@@ -110,3 +110,26 @@ def test_partial_reset_restarts_one_scenario_and_leaves_the_others(elsa):
     for got, ref in zip(after1, ref2):
         np.testing.assert_allclose(got[0], ref[0], rtol=1e-6)
         np.testing.assert_allclose(got[1], ref[1], rtol=1e-9)
+
+
+def test_a_fork_flies_on_exactly_as_the_original_and_leaves_it_alone(elsa):
+    sim = Simulator(elsa)
+    shifts = ScenarioSet.of_split(elsa, "test").shifts_batch(np.arange(3))
+    r = sim.reset(shifts)
+    for _ in range(100):
+        r = sim.step(np.full(len(r.observation.ids), SPEED_UP))
+    copy = sim.fork(np.array([2, 0, 2]))
+    copy.observing = True
+    state = sim.offset_mps.copy(), sim.dist_m.copy(), sim.time_s.copy()
+    forked = [copy.step(np.full(len(copy.active_ids), KEEP)) for _ in range(20)]
+    assert np.array_equal(sim.offset_mps, state[0]) and np.array_equal(sim.dist_m, state[1])
+    for k in range(20):
+        r = sim.step(np.full(len(r.observation.ids), KEEP))
+        f = forked[k]
+        assert np.array_equal(f.time_s, r.time_s[[2, 0, 2]])
+        for row, original in ((0, 2), (1, 0), (2, 2)):
+            mine = r.transition.ids // elsa.n_flights == original
+            theirs = f.transition.ids // elsa.n_flights == row
+            assert np.array_equal(f.transition.reward[theirs], r.transition.reward[mine])
+            assert np.array_equal(f.observation.local[f.observation.scenario == row],
+                                  r.observation.local[r.observation.scenario == original])

@@ -8,8 +8,8 @@ from torchrl_atc.geodesy import haversine_m
 from torchrl_atc.keys import EVENTS, KEEP, LOCAL_FEATURES, NEIGHBOUR_FEATURES, REWARD_TERMS, SLOW_DOWN, SPEED_UP
 from torchrl_atc.sim import RewardWeights, SimConfig, Simulator
 
-SPEED, HEADING_SIN, HEADING_COS, TO_GO, LATE = (LOCAL_FEATURES.index(n) for n in (
-    "speed_mps", "heading_sin", "heading_cos", "distance_to_go_m", "lateness_s"))
+SPEED, OFFSET, HEADING_SIN, HEADING_COS, TO_GO, LATE = (LOCAL_FEATURES.index(n) for n in (
+    "speed_mps", "speed_offset_mps", "heading_sin", "heading_cos", "distance_to_go_m", "lateness_s"))
 CONGESTION, DELAY, FUEL = (REWARD_TERMS.index(n) for n in ("congestion", "delay", "fuel"))
 
 V = 230.0  # m/s
@@ -169,8 +169,48 @@ def test_neighbour_features_by_hand():
     # the other neighbour slots are empty: at the radius, not closing, same level
     assert (nb["distance_m"][:, 1:] == 1_000_000.0).all()
     assert (nb["range_rate_mps"][:, 1:] == 0).all() and (nb["altitude_diff_m"][:, 1:] == 0).all()
+    assert (nb["closest_approach_m"][:, 1:] == 1_000_000.0).all() and (nb["closest_approach_s"][:, 1:] == 0).all()
     heading = r.observation.local[0, [HEADING_SIN, HEADING_COS]]
     assert heading.tolist() == pytest.approx([0.0, 1.0], abs=1e-6)  # heading north
+    # B is abeam, to A's right (A to B's left), and neither closes on the other
+    assert nb["along_m"][:, 0].tolist() == pytest.approx([0.0, 0.0], abs=1.0)
+    assert nb["across_m"][:, 0].tolist() == pytest.approx([50_000.0, -50_000.0], abs=1.0)
+    assert nb["closest_approach_s"][:, 0].tolist() == [0.0, 0.0]
+    assert nb["closest_approach_m"][:, 0].tolist() == pytest.approx([50_000.0, 50_000.0], abs=1.0)
+
+
+def test_closest_approach_by_hand():
+    # A northbound from the equator; B 100 km north flying south at the same speed (head-on,
+    # they meet after 100 km / 2V); C 50 km east of A flying west (crossing A's track)
+    south = [(lat, lon, fl, t) for (lat, lon, fl, _), t in zip(northbound(0.0, 0.0, 1000.0, V, 0.0)[::-1],
+                                                                 (0.0, 1_000_000.0 / V))]
+    head_on = [(lat - (900_000 / DEG_M), lon, fl, t) for lat, lon, fl, t in south]
+    west = [(0.0, 50_000 / DEG_M, 340.0, 0.0), (0.0, -950_000 / DEG_M, 340.0, 1_000_000.0 / V)]
+    sim = Simulator(plans([northbound(0.0, 0.0, 1000.0, V, 0.0), head_on, west]), SimConfig(n_neighbours=2))
+    r = sim.reset(np.zeros((1, 3)))
+    nb = {name: r.observation.neighbours[..., i] for i, name in enumerate(NEIGHBOUR_FEATURES)}
+    assert nb["distance_m"][0].tolist() == pytest.approx([50_000.0, 100_000.0], rel=1e-4)  # C, then B
+    # C: relative velocity (−V east, −V north) from (50 km east, 0): closest after 25 km / V, 35.4 km apart
+    assert nb["along_m"][0, 0] == pytest.approx(0.0, abs=1.0) and nb["across_m"][0, 0] == pytest.approx(50_000.0, rel=1e-4)
+    assert nb["closest_approach_s"][0, 0] == pytest.approx(25_000.0 / V, rel=1e-3)
+    assert nb["closest_approach_m"][0, 0] == pytest.approx(25_000.0 * np.sqrt(2.0), rel=1e-3)
+    # faster, A is farther up its track when C crosses it, so they pass farther apart; slower, closer
+    faster, slower = (nb[f"closest_approach_{w}_m"][0, 0] for w in ("faster", "slower"))
+    u, d = V + 5.0, V - 5.0  # own speed a step faster / slower; C's relative velocity is (−V, −u)
+    assert faster == pytest.approx(50_000.0 * u / np.hypot(V, u), rel=1e-3)
+    assert slower == pytest.approx(50_000.0 * d / np.hypot(V, d), rel=1e-3)
+    # B: dead ahead, closing at 2V, would pass through A
+    assert nb["along_m"][0, 1] == pytest.approx(100_000.0, rel=1e-4)
+    assert nb["range_rate_mps"][0, 1] == pytest.approx(-2 * V, rel=1e-3)
+    assert nb["closest_approach_s"][0, 1] == pytest.approx(100_000.0 / (2 * V), rel=1e-3)
+    assert nb["closest_approach_m"][0, 1] == pytest.approx(0.0, abs=200.0)  # the sphere curves the straight lines a little
+
+
+def test_speed_offset_is_observed():
+    sim = Simulator(plans([eastbound(0.0, 0.0, 2000.0, V, 0.0)]))
+    sim.reset(np.zeros((1, 1)))
+    offsets = [sim.step(np.array([a])).observation.local[0, OFFSET] for a in (SPEED_UP, SPEED_UP, SLOW_DOWN, KEEP)]
+    assert offsets == pytest.approx([5.0, 10.0, 5.0, 5.0], abs=1e-5)
 
 
 def test_geohash_grids_count_neighbouring_cells():

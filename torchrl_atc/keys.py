@@ -25,15 +25,27 @@ LOCAL_FEATURES = (
     "lat_rad",
     "lon_rad",
     "speed_mps",
+    "speed_offset_mps",  # speed minus the schedule's on this stretch: what fuel costs, within ± the band
     "heading_sin",  # heading as the sine and cosine of its angle from north, clockwise
     "heading_cos",
     "distance_to_go_m",
     "lateness_s",  # now minus the scheduled time of the current position: > 0 is late
 )
 """The aircraft's own state, one value each."""
-NEIGHBOUR_FEATURES = ("distance_m", "range_rate_mps", "altitude_diff_m")
+NEIGHBOUR_FEATURES = (
+    "distance_m",
+    "range_rate_mps",  # > 0: moving apart
+    "altitude_diff_m",  # the neighbour's altitude minus the ownship's
+    "along_m",  # where the neighbour is, in the ownship's frame: ahead along its heading...
+    "across_m",  # ...and to its right
+    "closest_approach_s",  # when the two would be closest, both flying on as now (0 if moving apart)
+    "closest_approach_m",  # how close, horizontally, they would then be
+    "closest_approach_faster_m",  # ...if the ownship flew one speed step (δ) faster
+    "closest_approach_slower_m",  # ...or one speed step slower
+)
 """Per observed neighbour (the N nearest within the neighbourhood radius; N is a simulator
-setting, ``SimConfig.n_neighbours``)."""
+setting, ``SimConfig.n_neighbours``): where it is and where it is going relative to the
+ownship, the features a conflict-detection function is built on."""
 GRIDS = ("coarse", "fine")
 """The geohash grids of aircraft counts around each aircraft, each GRID_SIDE × GRID_SIDE."""
 GRID_SIDE = 3
@@ -55,6 +67,7 @@ GRID_COUNTS = (GROUP, "grids")  # [..., *GRID_SHAPE]
 MASK = (GROUP, "mask")  # True where a slot holds an airborne aircraft
 FLIGHT = (GROUP, "flight")  # the slot's flight index in the day, -1 if empty
 LOOKAHEAD = (GROUP, "lookahead")  # [..., N_ACTIONS] global next-step reward per action
+PLAN = (GROUP, "plan")  # the receding-horizon planner's action
 ACTION = (GROUP, "action")
 REWARD = (GROUP, "reward")  # [..., 1]
 REWARD_TERM_VALUES = (GROUP, "reward_terms")  # [..., len(REWARD_TERMS)], weighted

@@ -146,11 +146,11 @@ def _kbsf(args) -> int:
     from functools import partial
 
     from torchrl_atc.envs import ATCEnv
-    from torchrl_atc.objectives.kbsf import KBSFModel, collect_random_transitions
+    from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions
 
     start = time.perf_counter()
     make_env = partial(ATCEnv, args.source, split="train", num_scenarios=16, backend="inproc", data_dir=args.data_dir)
-    samples = collect_random_transitions(make_env, args.samples)
+    samples = collect_transitions(make_env, args.samples)
     sample_s = time.perf_counter() - start
     start = time.perf_counter()
     fit = KBSFModel(samples, n_states=args.states).fit(args.width)

@@ -82,6 +82,9 @@ class ATCEnv(EnvBase):
         lookahead: also observe ("aircraft", "lookahead") [B, S, 3], each slot's global
             next-step reward for its three actions with the others keeping their speed
             (what local search needs; the simulator sends it with every observation).
+        plan_horizon: > 0: also observe ("aircraft", "plan") [B, S], the receding-horizon
+            planner's action for each slot, looking this many steps ahead
+            (:mod:`torchrl_atc.sim.planning`; a reference that reads the simulator's future).
         timeout_s: the longest one request to the simulator may take.
         data_dir: the data directory on the simulator's side (default: there,
             ``$TORCHRL_ATC_DATA`` or the user cache).
@@ -101,6 +104,7 @@ class ATCEnv(EnvBase):
         slots: int | None = None,
         sim_options: dict | None = None,
         lookahead: bool = False,
+        plan_horizon: int = 0,
         timeout_s: float = 60.0,
         data_dir: str | Path | None = None,
         device: str | torch.device = "cpu",
@@ -117,6 +121,7 @@ class ATCEnv(EnvBase):
             slots=slots,
             options=dict(sim_options or {}),
             lookahead=bool(lookahead),
+            plan_horizon=int(plan_horizon),
         )
         self.backend = backend
         self.with_lookahead = lookahead
@@ -150,6 +155,8 @@ class ATCEnv(EnvBase):
         )
         if self.with_lookahead:
             group["lookahead"] = Unbounded((b, s, N_ACTIONS), dtype=torch.float64, device=self.device)
+        if self.session_config.plan_horizon > 0:
+            group["plan"] = Categorical(N_ACTIONS, shape=(b, s), device=self.device)
         self.observation_spec = Composite(
             {GROUP: group},
             scenario=Unbounded((b,), dtype=torch.int64, device=self.device),
@@ -239,6 +246,8 @@ class ATCEnv(EnvBase):
             )
         if self.with_lookahead:
             group["lookahead"] = t("lookahead")
+        if self.session_config.plan_horizon > 0:
+            group["plan"] = t("plan")
         return TensorDict(
             {
                 GROUP: TensorDict(group, batch_size=(b, s), device=self.device),

@@ -11,21 +11,58 @@ towards them.
 from __future__ import annotations
 
 import torch
+from torchrl.data import Unbounded
 from torchrl.envs import CatTensors, Compose, EnvBase, ExcludeTransform, FlattenObservation, ObservationNorm
+from torchrl.envs.transforms import ObservationTransform
 
-from torchrl_atc.keys import GRID_COUNTS, GROUP, LOCAL, MASK, NEIGHBOURS, OBSERVATION
+from torchrl_atc.keys import GRID_COUNTS, GROUP, LOCAL, LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS, OBSERVATION
 
 
-def deep_observation(with_grids: bool = True, out_key=OBSERVATION) -> Compose:
+class SelectFeatures(ObservationTransform):
+    """Keep some of the features of ``in_key`` (its last dimension) into ``out_key``, by name:
+    what an ablation without some features needs."""
+
+    def __init__(self, in_key, out_key, names: tuple[str, ...], all_names: tuple[str, ...]):
+        unknown = set(names) - set(all_names)
+        if unknown:
+            raise ValueError(f"unknown features {sorted(unknown)}; known: {list(all_names)}")
+        super().__init__(in_keys=[in_key], out_keys=[out_key])
+        self.names = tuple(names)
+        self.register_buffer("index", torch.tensor([all_names.index(n) for n in names]))
+
+    def _apply_transform(self, observation: torch.Tensor) -> torch.Tensor:
+        return observation.index_select(-1, self.index)
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        for in_key, out_key in zip(self.in_keys, self.out_keys):
+            spec = observation_spec[in_key]
+            observation_spec[out_key] = Unbounded((*spec.shape[:-1], len(self.names)), dtype=spec.dtype,
+                                                  device=spec.device)
+        return observation_spec
+
+
+def deep_observation(with_grids: bool = True, out_key=OBSERVATION, local: tuple[str, ...] | None = None,
+                     neighbours: tuple[str, ...] | None = None) -> Compose:
     """Transforms writing ``out_key`` (default ``("aircraft", "observation")``): local +
-    neighbours (+ grids)."""
-    parts = [FlattenObservation(-2, -1, in_keys=[NEIGHBOURS], out_keys=[(GROUP, "neighbours_flat")])]
-    keys = [LOCAL, (GROUP, "neighbours_flat")]
+    neighbours (+ grids); ``local`` / ``neighbours`` name the features to keep (default all)."""
+    parts, local_key, neighbours_key = [], LOCAL, NEIGHBOURS
+    if local is not None:
+        local_key = (GROUP, "local_selected")
+        parts.append(SelectFeatures(LOCAL, local_key, local, LOCAL_FEATURES))
+    if neighbours is not None:
+        neighbours_key = (GROUP, "neighbours_selected")
+        parts.append(SelectFeatures(NEIGHBOURS, neighbours_key, neighbours, NEIGHBOUR_FEATURES))
+    parts.append(FlattenObservation(-2, -1, in_keys=[neighbours_key], out_keys=[(GROUP, "neighbours_flat")]))
+    keys = [local_key, (GROUP, "neighbours_flat")]
     if with_grids:
         parts.append(FlattenObservation(-3, -1, in_keys=[GRID_COUNTS], out_keys=[(GROUP, "grids_flat")]))
         keys.append((GROUP, "grids_flat"))
     parts.append(CatTensors(in_keys=keys, out_key=out_key, del_keys=False, sort=False))
-    parts.append(ExcludeTransform(*keys[1:]))  # the flattened copies; the originals stay
+    temporary = [k for k in (*keys, neighbours_key) if k not in (LOCAL, NEIGHBOURS)]
+    parts.append(ExcludeTransform(*dict.fromkeys(temporary)))  # the copies; the originals stay
     return Compose(*parts)
 
 

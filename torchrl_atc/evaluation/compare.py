@@ -10,16 +10,18 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_atc.evaluation.days import fly_days
 from torchrl_atc.evaluation.registry import METHODS, Target, check
-from torchrl_atc.evaluation.scoring import add_gains, score
+from torchrl_atc.evaluation.scoring import add_avoidable, add_gains, score
 
 
 def evaluate(methods: list[str], presets: list[str], split: str = "test", episodes: int = 30,
              runs: str | Path = "logs", source: str | None = None, seed: int = 0, recorder=None,
-             record: str | None = None, progress: bool = True) -> dict:
+             record: str | None = None, progress: bool = True, headroom: bool = True) -> dict:
     """Results of every method on the first ``episodes`` scenarios of ``split``, by preset
     (greedy policies, the same seed for all). With a ``recorder``
     (:class:`~torchrl_atc.record.RolloutRecorder`), the days of the method ``record`` are
-    logged, each preset on its own topics."""
+    logged, each preset on its own topics. With ``headroom``, the scenarios' unavoidable
+    losses of separation are estimated first (:mod:`~torchrl_atc.evaluation.headroom`, the
+    day read on this machine) and every row also gets its avoidable ones."""
     from tqdm import tqdm
 
     check(methods, presets, Path(runs))
@@ -27,6 +29,8 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
         raise ValueError(f"record= must name one of the methods flown ({', '.join(methods)}), not {record!r}")
     scenarios = tuple(range(episodes))
     results: dict = {"split": split, "episodes": episodes, "presets": {}}
+    if headroom:
+        results["unavoidable_losses_of_separation"] = unavoidable(source, split, scenarios)
     with tqdm(total=len(methods) * len(presets), desc="evaluate", unit="method", disable=not progress) as bar:
         for preset in presets:
             table = {}
@@ -42,5 +46,19 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
                 bar.update()
             if "baseline" in table:
                 add_gains(table)
+            if headroom:
+                add_avoidable(table, results["unavoidable_losses_of_separation"])
             results["presets"][preset] = table
     return results
+
+
+def unavoidable(source: str | None, split: str, scenarios: tuple[int, ...]) -> list[int]:
+    """[len(scenarios)] the scenarios' unavoidable losses of separation (aircraft-steps)."""
+    import numpy as np
+
+    from torchrl_atc.data import ScenarioSet, default_source, load_source
+    from torchrl_atc.evaluation.headroom import unavoidable_conflicts
+
+    plans = load_source(source or default_source())
+    shifts = ScenarioSet.of_split(plans, split).shifts_batch(np.array(scenarios))
+    return unavoidable_conflicts(plans, shifts)["unavoidable"]

@@ -14,11 +14,16 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from torchrl_atc.keys import (ACTION, EVENT_VALUES, EVENTS, LOCAL, LOCAL_FEATURES, MASK, N_ACTIONS, REWARD,
-                              REWARD_TERM_VALUES, REWARD_TERMS)
+from torchrl_atc.keys import (ACTION, EVENT_VALUES, EVENTS, LOCAL, LOCAL_FEATURES, MASK, N_ACTIONS, NEIGHBOURS,
+                              REWARD, REWARD_TERM_VALUES, REWARD_TERMS)
 from torchrl_atc.modules.ensemble import ARBITER_ACTION, SUBPOLICIES
+from torchrl_atc.modules.kbsf import KBSF_FEATURES, MISS_CAP_M, kbsf_features
 
 LATENESS = LOCAL_FEATURES.index("lateness_s")
+SITUATIONS = ("clear", "threatened")
+"""An aircraft is threatened when a neighbour would pass it closer than KBSF's miss cap within
+its threat horizon (:mod:`torchrl_atc.modules.kbsf`), clear otherwise."""
+_THREAT = KBSF_FEATURES.index("threat_closest_approach_m")
 
 
 @dataclass
@@ -32,7 +37,7 @@ class DayScores:
     actions: torch.Tensor  # [B, N_ACTIONS] how often each action was chosen
     aircraft_steps: torch.Tensor  # [B]
     lateness_s: torch.Tensor  # [B] late aircraft-steps' lateness at their decision instants (s)
-    arbitration: torch.Tensor | None = None  # [B, len(SUBPOLICIES)] an ensemble's choices
+    arbitration: torch.Tensor | None = None  # [B, len(SITUATIONS), len(SUBPOLICIES)] an ensemble's choices
 
     def per_aircraft(self, n_flights: int) -> torch.Tensor:
         """[B] the paper's figure: reward per aircraft-agent."""
@@ -66,10 +71,13 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
         td = policy(td)
         mask = td.get(MASK) & running[:, None]
         if ARBITER_ACTION in td.keys(True):
-            arbitration = torch.zeros(b, len(SUBPOLICIES), dtype=torch.int64) if arbitration is None else arbitration
+            if arbitration is None:
+                arbitration = torch.zeros(b, len(SITUATIONS), len(SUBPOLICIES), dtype=torch.int64)
             choice = td.get(ARBITER_ACTION)
-            for a in range(len(SUBPOLICIES)):
-                arbitration[:, a] += ((choice == a) & mask).sum(1)
+            threatened = kbsf_features(td.get(LOCAL), td.get(NEIGHBOURS))[..., _THREAT] < MISS_CAP_M
+            for s, where in enumerate((~threatened, threatened)):
+                for a in range(len(SUBPOLICIES)):
+                    arbitration[:, s, a] += ((choice == a) & mask & where).sum(1)
         chosen = torch.where(mask, td.get(ACTION), torch.full_like(mask, -1, dtype=torch.int64))
         for a in range(N_ACTIONS):
             actions[:, a] += (chosen == a).sum(1)

@@ -18,6 +18,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
+from torchrl_atc.sim.planning import HORIZON
 from torchrl_atc.training.checkpoint import RunDir
 
 
@@ -31,10 +32,11 @@ class Target:
     runs: Path  # where the training recipes wrote their runs
     source: str | None = None  # the simulator side's default day when None
 
-    def env(self, lookahead: bool = False) -> ATCEnv:
-        """A plain environment over the target's scenarios."""
+    def env(self, **observe) -> ATCEnv:
+        """An environment over the target's scenarios (``observe``: ``lookahead=True`` or
+        ``plan_horizon=H`` for the references that need them)."""
         return ATCEnv(self.source, split=self.split, scenarios=list(self.scenarios), num_scenarios=len(self.scenarios),
-                      reward=self.preset, backend="spawn", lookahead=lookahead)
+                      reward=self.preset, backend="spawn", timeout_s=600.0, **observe)
 
     def run(self, method: str) -> RunDir:
         return RunDir(self.runs, method, self.preset)
@@ -60,6 +62,12 @@ def _local_search(target: Target):
     return target.env(lookahead=True), LocalSearch()
 
 
+def _planner(target: Target):
+    from torchrl_atc.modules.reference import FollowPlan
+
+    return target.env(plan_horizon=HORIZON), FollowPlan()
+
+
 def _kbsf(target: Target):
     from torchrl_atc.modules.kbsf import KBSFPolicy
 
@@ -81,6 +89,7 @@ METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
     "local_search": _local_search,
     "speed_up": _constant(SPEED_UP),
     "slow_down": _constant(SLOW_DOWN),
+    "planner": _planner,
     "kbsf": _kbsf,
     "ppo": _ppo_trained("ppo"),
     "ddmarl": _ppo_trained("ddmarl"),

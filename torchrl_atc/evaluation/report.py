@@ -9,8 +9,8 @@ from torchrl_atc.keys import ACTIONS
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.methods import PPO_METHODS
 
-COLUMNS = ("reward / aircraft", "gain over baseline", "paper's gain", "slow / keep / speed up", "LoS aircraft-steps",
-           "mean lateness (min)", "conflict-only score")
+COLUMNS = ("reward / aircraft", "gain over baseline", "paper's gain", "slow / keep / speed up",
+           "LoS aircraft-steps (avoidable)", "mean lateness (min)", "conflict-only score")
 """The figures of each row of a results table, after the columns that name the row."""
 
 
@@ -18,7 +18,9 @@ def _cells(row: dict, paper_gain: float | None) -> list[str]:
     gain = row.get("gain_over_baseline_percent", float("nan"))
     return [f"{row['reward_per_aircraft']:.1f} ± {row['stderr']:.1f}", f"{gain:+.1f} %",
             "" if paper_gain is None else f"{paper_gain:+.1f} %", " / ".join(f"{row['actions'][a]:.2f}" for a in ACTIONS),
-            f"{row['losses_of_separation']:.0f}", f"{row['mean_lateness_min']:.1f}",
+            f"{row['losses_of_separation']:.0f}" + (f" ({row['avoidable_losses_of_separation']:.0f})"
+                                                     if "avoidable_losses_of_separation" in row else ""),
+            f"{row['mean_lateness_min']:.1f}",
             f"{row['conflict_only_reward_per_aircraft']:.3f}"]
 
 
@@ -27,7 +29,9 @@ def table(rows: dict[str, dict], first: dict[str, str], paper: dict | None = Non
     cell, e.g. the fuel preset), the method, then :data:`COLUMNS` (the paper's gain only when
     ``paper`` gives the gains by method)."""
     keep = [i for i, c in enumerate(COLUMNS) if paper is not None or c != "paper's gain"]
-    header = [*first, "method", *(COLUMNS[i] for i in keep)]
+    columns = [c.removesuffix(" (avoidable)") if not all("avoidable_losses_of_separation" in r for r in rows.values())
+               else c for c in COLUMNS]
+    header = [*first, "method", *(columns[i] for i in keep)]
     lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for method, row in rows.items():
         cells = _cells(row, (paper or {}).get(method))
@@ -39,6 +43,10 @@ def markdown(results: dict, paper: dict | None = None) -> str:
     """The results of :func:`~torchrl_atc.evaluation.compare.evaluate` as one Markdown table
     (a row per preset and method), with the paper's gains beside ours when given."""
     lines = [f"Reward per aircraft-agent on {results['episodes']} {results['split']} scenarios (mean ± standard error).", ""]
+    if "unavoidable_losses_of_separation" in results:
+        u = results["unavoidable_losses_of_separation"]
+        lines[-1:] = [f"Unavoidable losses of separation, which no speed choice prevents (an estimate): {sum(u) / len(u):.0f} "
+                      "aircraft-steps per day; the LoS column gives each method's avoidable ones in brackets.", ""]
     for i, (preset, rows) in enumerate(results["presets"].items()):
         part = table(rows, {"fuel": preset}, None if paper is None else paper.get(preset, {}))
         lines += part if i == 0 else part[2:]
@@ -96,44 +104,59 @@ def figures(results: dict, out: Path) -> list[Path]:
     return written
 
 
-def training_curves(runs: str | Path, presets: list[str], out: Path, window: int = 10) -> Path | None:
+CURVES = (
+    ("day_reward_per_aircraft", "reward per aircraft (training days)", 10),
+    ("day_losses_of_separation", "LoS aircraft-steps (training days)", 10),
+    ("explained_variance", "critic's explained variance", 1),
+    ("entropy", "policy entropy (nats)", 1),
+    ("kl_approx", "approximate KL per update", 1),
+)
+"""What the training curves show of each PPO-trained run: (logged scalar, axis label, moving
+average window in points). Whole training days for the outcome; per-iteration PPO
+diagnostics for whether the critic and the policy learn."""
+
+
+def training_curves(runs: str | Path, presets: list[str], out: Path) -> Path | None:
     """``training_curves.png`` from the training runs under ``runs``, one column per preset:
-    the PPO-trained methods' reward per aircraft of each training day (moving average over
-    ``window`` days) against environment steps, and KBSF's validation reward per aircraft
-    against the kernel width. None if no run has logs."""
+    each of :data:`CURVES` for the PPO-trained methods against environment steps, and KBSF's
+    validation reward per aircraft against the kernel width. None if no run has logs."""
     import numpy as np
 
     plt = _pyplot()
-    fig, axes = plt.subplots(2, len(presets), figsize=(4.5 * len(presets), 6.5), squeeze=False)
+    fig, axes = plt.subplots(len(CURVES) + 1, len(presets), figsize=(4.5 * len(presets), 2.6 * (len(CURVES) + 1)),
+                             squeeze=False)
     found = False
     for column, preset in enumerate(presets):
-        top, bottom = axes[0][column], axes[1][column]
-        for method in PPO_METHODS:
-            rows = RunDir(runs, method, preset).scalars("day_reward_per_aircraft")
-            if rows is None:
-                continue
-            steps, reward = rows.T
-            smooth = np.convolve(reward, np.ones(window) / window, mode="valid") if len(reward) >= window else reward
-            top.plot(steps[len(steps) - len(smooth):] / 1000, smooth, label=method)
-            found = True
-        top.set_title(f"{preset} fuel: training")
-        top.set_xlabel("environment steps (thousands)")
-        top.set_ylabel("reward per aircraft (training days)")
+        for row, (name, label, window) in enumerate(CURVES):
+            ax = axes[row][column]
+            for method in PPO_METHODS:
+                rows = RunDir(runs, method, preset).scalars(name)
+                if rows is None:
+                    continue
+                steps, value = rows.T
+                smooth = np.convolve(value, np.ones(window) / window, mode="valid") if len(value) >= window else value
+                ax.plot(steps[len(steps) - len(smooth):] / 1000, smooth, label=method)
+                found = True
+            ax.set_ylabel(label, fontsize=8)
+            if row == 0:
+                ax.set_title(f"{preset} fuel: training")
+        axes[len(CURVES) - 1][column].set_xlabel("environment steps (thousands)")
+        bottom = axes[len(CURVES)][column]
         grid = RunDir(runs, "kbsf", preset).grid
         if grid.exists():
             points = json.loads(grid.read_text())
             bottom.semilogx([g["width"] for g in points], [g["validation_reward_per_aircraft"] for g in points], "o-")
             found = True
-        bottom.set_title(f"{preset} fuel: KBSF width search")
+        bottom.set_title(f"{preset} fuel: KBSF width search", fontsize=9)
         bottom.set_xlabel("kernel width (standardised units)")
-        bottom.set_ylabel("validation reward per aircraft")
+        bottom.set_ylabel("validation reward per aircraft", fontsize=8)
     if not found:
         plt.close(fig)
         return None
     axes[0][0].legend(fontsize=8)
     path = out / "training_curves.png"
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from torchrl_atc.evaluation.days import DayScores
+from torchrl_atc.evaluation.days import SITUATIONS, DayScores
 from torchrl_atc.keys import ACTIONS, REWARD_TERMS
 from torchrl_atc.modules.ensemble import SUBPOLICIES
 
@@ -25,15 +25,39 @@ def score(scores: DayScores, n_flights: int) -> dict:
         "per_scenario": per_aircraft.tolist(),
         "actions": dict(zip(ACTIONS, (actions / actions.sum()).tolist())),
         "losses_of_separation": conflicts.mean().item(),
+        "losses_of_separation_per_scenario": conflicts.tolist(),
         "congestion_events": scores.event("congested").mean().item(),
         "mean_lateness_min": (scores.lateness_s.sum() / scores.aircraft_steps.sum()).item() / 60.0,
         "terms_per_aircraft": dict(zip(REWARD_TERMS, (scores.reward_terms.mean(0) / n_flights).tolist())),
         "conflict_only_reward_per_aircraft": (-conflicts / n_flights).mean().item(),
     }
     if scores.arbitration is not None:
-        shares = scores.arbitration.sum(0).double()
-        out["arbitration"] = dict(zip(SUBPOLICIES, (shares / shares.sum()).tolist()))
+        counts = scores.arbitration.sum(0).double()  # [situations, sub-policies]
+        out["arbitration"] = dict(zip(SUBPOLICIES, (counts.sum(0) / counts.sum()).tolist()))
+        out["arbitration_by_situation"] = {
+            situation: {"share_of_aircraft_steps": (row.sum() / counts.sum()).item(),
+                        **dict(zip(SUBPOLICIES, (row / row.sum().clamp_min(1)).tolist()))}
+            for situation, row in zip(SITUATIONS, counts)}
     return out
+
+
+def add_avoidable(table: dict, unavoidable: list[float]) -> None:
+    """Each row's avoidable losses of separation: its own per scenario, less the scenario's
+    unavoidable ones (:mod:`~torchrl_atc.evaluation.headroom`), averaged."""
+    for row in table.values():
+        own = row["losses_of_separation_per_scenario"]
+        row["avoidable_losses_of_separation"] = sum(a - u for a, u in zip(own, unavoidable)) / len(own)
+
+
+def paired(table: dict, a: str, b: str) -> dict:
+    """Method ``a`` against ``b`` on the same scenarios: the mean per-scenario difference of
+    their rewards per aircraft, its standard error (of the differences: the comparison the
+    scenario-to-scenario spread does not blur) and their ratio."""
+    d = [x - y for x, y in zip(table[a]["per_scenario"], table[b]["per_scenario"])]
+    n = len(d)
+    mean = sum(d) / n
+    se = math.sqrt(sum((x - mean) ** 2 for x in d) / (n - 1) / n) if n > 1 else 0.0
+    return {"mean": mean, "stderr": se, "paired_stderrs": mean / se if se > 0 else math.inf * (1 if mean > 0 else -1)}
 
 
 def add_gains(table: dict) -> None:

@@ -7,8 +7,14 @@ feature mean μ and scale σ), so its ``state_dict()`` is all a file needs
 ``torch.load(weights_only=True)``. Fitting is in
 :mod:`torchrl_atc.objectives.kbsf`.
 
-Features: the local view of the aircraft (``("aircraft", "local")``) and its nearest
-neighbours (``("aircraft", "neighbours")``, flattened), the paper's "KBSF features".
+Features (:data:`KBSF_FEATURES`): a compact agent-centric state, read from the aircraft's local
+view (``("aircraft", "local")``) and its nearest neighbours (``("aircraft", "neighbours")``):
+how late it is, how far its speed is from the schedule's, how far it still has to go, and
+its most threatening neighbour: how close and how soon they would pass, and how much closer
+or farther a speed step either way would make them pass. A kernel over the raw local +
+neighbour vector (19 or more standardised dimensions, latitude weighing as much as the
+nearest intruder's distance) averages over exactly the dimensions that decide the action,
+and at the widths where its estimates are not noise it is one constant action.
 """
 
 from __future__ import annotations
@@ -19,13 +25,71 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_atc.keys import ACTION, KEEP, LOCAL, MASK, NEIGHBOURS
+from torchrl_atc.keys import ACTION, KEEP, LOCAL, LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS
+
+KBSF_FEATURES = (
+    "lateness_s",
+    "speed_offset_mps",
+    "distance_to_go_m",
+    "threat_closest_approach_m",  # MISS_CAP_M when no neighbour threatens
+    "threat_closest_approach_s",
+    "threat_faster_gain_m",  # how much farther apart a speed step faster would make them pass
+    "threat_slower_gain_m",  # ...and a step slower
+)
+"""The KBSF state of an aircraft."""
+THREAT_ALTITUDE_M = 609.6
+"""Choice: a neighbour within 2000 ft (two flight levels) may threaten: closer than the
+1000 ft minimum now, or about to be after a level change."""
+THREAT_HORIZON_S = 1200.0
+"""Choice: closest approaches within 20 min (five decision steps): the horizon in which a
+speed advisory still moves an aircraft a few kilometres."""
+MISS_CAP_M = 50_000.0
+"""Choice: a miss of more than 50 km (five separation minima) is no threat; misses are
+capped there, so that far traffic does not spread the kernel's states."""
+
+_LOCAL = [LOCAL_FEATURES.index(n) for n in KBSF_FEATURES[:3]]
+_ALT, _CPA_S, _CPA_M, _FASTER, _SLOWER = (NEIGHBOUR_FEATURES.index(n) for n in (
+    "altitude_diff_m", "closest_approach_s", "closest_approach_m", "closest_approach_faster_m",
+    "closest_approach_slower_m"))
 
 
 def kbsf_features(local: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
-    """[..., L + N·K] the KBSF state of each aircraft (local features, then the neighbours'
-    flattened), in float64."""
+    """[..., len(KBSF_FEATURES)] the KBSF state of each aircraft, in float64, from its local
+    features [..., L] and its neighbours' [..., N, K]. The most threatening neighbour is the
+    one that would pass closest among those within :data:`THREAT_ALTITUDE_M` and closing
+    within :data:`THREAT_HORIZON_S`."""
+    local, neighbours = local.double(), neighbours.double()
+    cpa_s = neighbours[..., _CPA_S]
+    threat = (neighbours[..., _ALT].abs() < THREAT_ALTITUDE_M) & (cpa_s > 0) & (cpa_s <= THREAT_HORIZON_S)
+    miss = torch.where(threat, neighbours[..., _CPA_M].clamp(max=MISS_CAP_M), torch.full_like(cpa_s, MISS_CAP_M))
+    closest = miss.argmin(dim=-1, keepdim=True)
+    found = threat.gather(-1, closest).squeeze(-1)
+
+    def of_threat(column: int, capped: bool = False) -> torch.Tensor:
+        value = neighbours[..., column]
+        value = value.clamp(max=MISS_CAP_M) if capped else value
+        return value.gather(-1, closest).squeeze(-1)
+
+    threat_miss = miss.gather(-1, closest).squeeze(-1)
+    zero = torch.zeros_like(threat_miss)
+    return torch.stack((
+        *(local[..., i] for i in _LOCAL),
+        threat_miss,
+        torch.where(found, of_threat(_CPA_S), zero),
+        torch.where(found, of_threat(_FASTER, capped=True) - threat_miss, zero),
+        torch.where(found, of_threat(_SLOWER, capped=True) - threat_miss, zero),
+    ), dim=-1)
+
+
+def raw_features(local: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+    """[..., L + N·K] the aircraft's whole local view and its neighbours' features, flattened,
+    in float64: the state the paper's KBSF worked on (for the ablation against
+    :func:`kbsf_features`)."""
     return torch.cat((local, neighbours.flatten(-2)), dim=-1).to(torch.float64)
+
+
+FEATURE_SETS = {"compact": kbsf_features, "raw": raw_features}
+"""The states KBSF can work on, by name."""
 
 
 def normalised_kernel(x: torch.Tensor, centres: torch.Tensor, width: float) -> torch.Tensor:
@@ -46,6 +110,7 @@ class KBSFPolicy(TensorDictModuleBase):
         q: [m, 3] Q* of each representative state and action.
         width: τ̄, the kernel width in standardised units.
         mean, scale: [d] the standardisation of the features.
+        features: the name of its state in :data:`FEATURE_SETS`.
         action_key: where the chosen action goes.
     """
 
@@ -53,9 +118,11 @@ class KBSFPolicy(TensorDictModuleBase):
     out_keys = [ACTION]
 
     def __init__(self, states: torch.Tensor, q: torch.Tensor, width: float, mean: torch.Tensor, scale: torch.Tensor,
-                 action_key=ACTION):
+                 action_key=ACTION, features: str = "compact"):
         super().__init__()
         self.out_keys = [action_key]  # e.g. ("aircraft", "kbsf_action") inside the ensemble
+        self.features = features
+        self.register_buffer("feature_set", torch.tensor(list(FEATURE_SETS).index(features)))
         self.register_buffer("states", torch.as_tensor(states, dtype=torch.float64))
         self.register_buffer("q", torch.as_tensor(q, dtype=torch.float64))
         self.register_buffer("width", torch.tensor(float(width), dtype=torch.float64))
@@ -71,7 +138,7 @@ class KBSFPolicy(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask = tensordict.get(MASK)
-        features = kbsf_features(tensordict.get(LOCAL), tensordict.get(NEIGHBOURS))
+        features = FEATURE_SETS[self.features](tensordict.get(LOCAL), tensordict.get(NEIGHBOURS))
         action = torch.full(mask.shape, KEEP, dtype=torch.int64, device=mask.device)
         if mask.any():  # only airborne aircraft: padded slots would cost kernel rows for nothing
             action[mask] = self.q_values(features[mask]).argmax(dim=-1)
@@ -81,6 +148,8 @@ class KBSFPolicy(TensorDictModuleBase):
     def load(cls, path: str | Path, action_key=ACTION) -> "KBSFPolicy":
         """A policy from a file holding its ``state_dict()`` (loaded with ``weights_only=True``)."""
         state = torch.load(path, weights_only=True)
-        policy = cls(state["states"], state["q"], float(state["width"]), state["mean"], state["scale"], action_key)
+        features = list(FEATURE_SETS)[int(state.get("feature_set", 0))]
+        policy = cls(state["states"], state["q"], float(state["width"]), state["mean"], state["scale"], action_key,
+                     features)
         policy.load_state_dict(state)
         return policy

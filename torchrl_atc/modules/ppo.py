@@ -10,7 +10,7 @@ mask, and ``MultiAgentGAE``.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
@@ -76,6 +76,15 @@ def ppo_loss(actor, critic, clip_epsilon: float = 0.3, entropy_coeff: float = 0.
     gae = MultiAgentGAE(gamma=gamma, lmbda=lmbda, value_network=critic)
     gae.set_keys(**{k: KEYS[k] for k in ("value", "advantage", "value_target", "reward", "done", "terminated")})
     return loss, gae
+
+
+def aircraft_transitions(batch: TensorDictBase) -> TensorDictBase:
+    """[N] the transitions of the slots that hold an aircraft, out of a [..., S] batch: one
+    aircraft's observation, action, log probability, value and advantage each (what PPO's
+    minibatches sample when they count agent steps, as RLlib does)."""
+    mask = batch.get(MASK)
+    flat = batch.get(GROUP)[mask]
+    return TensorDict({GROUP: flat}, batch_size=flat.batch_size)
 
 
 def normalise_advantage(batch: TensorDictBase) -> TensorDictBase:

@@ -29,7 +29,7 @@ from sklearn.cluster import MiniBatchKMeans
 from tensordict import TensorDictBase
 
 from torchrl_atc.keys import ACTION, LOCAL, MASK, N_ACTIONS, NEIGHBOURS, REWARD, TERMINATED
-from torchrl_atc.modules.kbsf import KBSFPolicy, kbsf_features
+from torchrl_atc.modules.kbsf import FEATURE_SETS, KBSFPolicy
 
 _LOG_CUT = -35.0
 
@@ -49,15 +49,17 @@ class Transitions:
         return len(self.action)
 
     @classmethod
-    def from_batch(cls, batch: TensorDictBase) -> "Transitions":
-        """The transitions of the airborne aircraft in a batch collected on ``ATCEnv``."""
+    def from_batch(cls, batch: TensorDictBase, features: str = "compact") -> "Transitions":
+        """The transitions of the airborne aircraft in a batch collected on ``ATCEnv``, in the
+        state of :data:`~torchrl_atc.modules.kbsf.FEATURE_SETS` ``features``."""
         mask = batch.get(MASK)
         nxt = batch.get("next")
+        state = FEATURE_SETS[features]
         return cls(
-            state=kbsf_features(batch.get(LOCAL), batch.get(NEIGHBOURS))[mask],
+            state=state(batch.get(LOCAL), batch.get(NEIGHBOURS))[mask],
             action=batch.get(ACTION)[mask].long(),
             reward=nxt.get(REWARD)[mask].squeeze(-1).double(),
-            next_state=kbsf_features(nxt.get(LOCAL), nxt.get(NEIGHBOURS))[mask],
+            next_state=state(nxt.get(LOCAL), nxt.get(NEIGHBOURS))[mask],
             terminal=nxt.get(TERMINATED)[mask].squeeze(-1),
         )
 
@@ -177,8 +179,8 @@ class KBSFFit:
 class KBSFModel:
     """Standardisation and representative states of a sample, kept to fit several widths."""
 
-    def __init__(self, transitions: Transitions, n_states: int = 1000, seed: int = 0):
-        self.transitions = transitions
+    def __init__(self, transitions: Transitions, n_states: int = 1000, seed: int = 0, features: str = "compact"):
+        self.transitions, self.features = transitions, features
         self.mean, self.scale = standardisation(transitions.state)
         self.z = (transitions.state - self.mean) / self.scale
         self.z_next = (transitions.next_state - self.mean) / self.scale
@@ -197,7 +199,7 @@ class KBSFModel:
         kernel_s = time.perf_counter() - start
         q, iterations = policy_iteration(P, R, gamma)
         solve_s = time.perf_counter() - start - kernel_s
-        policy = KBSFPolicy(self.centres, q, next_width, self.mean, self.scale)
+        policy = KBSFPolicy(self.centres, q, next_width, self.mean, self.scale, features=self.features)
         return KBSFFit(policy, iterations, self.kmeans_seconds, kernel_s, solve_s)
 
 
@@ -207,23 +209,23 @@ def width_grid(low: float = 1e-3, high: float = 1e3, per_decade: int = 1) -> np.
     return np.logspace(np.log10(low), np.log10(high), n)
 
 
-def collect_random_transitions(make_env, n: int, seed: int = 0, frames_per_batch: int = 960,
-                               progress: bool = False) -> Transitions:
-    """``n`` per-aircraft transitions of the random policy, through a TorchRL ``Collector``
-    over environments made by ``make_env``: whole batches are collected until there are
-    enough, then ``n`` of them are drawn uniformly (seeded), so no part of the day is
-    favoured by where collection stopped."""
+def collect_transitions(make_env, n: int, seed: int = 0, frames_per_batch: int = 960, progress: bool = False,
+                        policy=None, features: str = "compact") -> Transitions:
+    """``n`` per-aircraft transitions of a behaviour ``policy`` (default: the random policy),
+    through a TorchRL ``Collector`` over environments made by ``make_env``: whole batches are
+    collected until there are enough, then ``n`` of them are drawn uniformly (seeded), so no
+    part of the day is favoured by where collection stopped."""
     from torchrl.collectors import Collector
     from tqdm import tqdm
 
-    collector = Collector(make_env, policy=None, frames_per_batch=frames_per_batch, total_frames=-1)
+    collector = Collector(make_env, policy=policy, frames_per_batch=frames_per_batch, total_frames=-1)
     parts, total = [], 0
-    with tqdm(total=n, desc="random-policy transitions", disable=not progress, unit="tr") as bar:
+    with tqdm(total=n, desc="behaviour transitions", disable=not progress, unit="tr") as bar:
         for batch in collector:
-            part = Transitions.from_batch(batch)
+            part = Transitions.from_batch(batch, features)
             parts.append(part)
             total += len(part)
-            bar.update(len(part))
+            bar.update(min(len(part), n - bar.n))
             if total >= n:
                 break
     collector.shutdown()

@@ -280,12 +280,15 @@ def _maybe_json(value: str):
         return value
 
 
-def kbsf_transitions(path: str | Path):
+def kbsf_transitions(path: str | Path, features: str = "compact"):
     """The recorded transitions as KBSF samples (:class:`~torchrl_atc.objectives.kbsf.Transitions`):
-    each aircraft's state at a step, its action and reward, and its state at the next
-    recorded step of its day (terminal when it left). Days of different presets never pair."""
-    from torchrl_atc.modules.kbsf import kbsf_features
+    each aircraft's state (:data:`~torchrl_atc.modules.kbsf.FEATURE_SETS` ``features``) at a
+    step, its action and reward, and its state at the next recorded step of its day (terminal
+    when it left). Days of different presets never pair."""
+    from torchrl_atc.modules.kbsf import FEATURE_SETS
     from torchrl_atc.objectives.kbsf import Transitions
+
+    kbsf_features = FEATURE_SETS[features]
 
     parts = []
     for steps in read_steps(path).values():

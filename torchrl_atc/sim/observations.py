@@ -41,6 +41,12 @@ class Observation:
     neighbours: np.ndarray  # [A, N, len(NEIGHBOUR_FEATURES)] float32
     grids: np.ndarray  # [A, 2, 3, 3] float32, coarse then fine
 
+    @classmethod
+    def empty(cls, ids: np.ndarray, scenario: np.ndarray, flight: np.ndarray) -> "Observation":
+        """Who is airborne, without features (a simulator that does not observe)."""
+        none = np.zeros((len(ids), 0), dtype=np.float32)
+        return cls(ids, scenario, flight, none, none[:, None], none[:, None, None])
+
 
 @dataclass
 class Kinematic:
@@ -50,6 +56,7 @@ class Kinematic:
     altitude_m: np.ndarray  # [A]
     velocity_mps: np.ndarray  # [A, 3] ground velocity, tangent to the sphere
     speed_mps: np.ndarray  # [A]
+    speed_offset_mps: np.ndarray  # [A] speed minus the scheduled speed of the current segment
 
 
 def observe(
@@ -63,6 +70,7 @@ def observe(
     n_neighbours: int,
     neighbourhood_radius_m: float,
     geohash_precisions: tuple[int, int],
+    speed_step_mps: float,
 ) -> Observation:
     """Assemble the observation of every airborne aircraft (all arrays aligned with ``ids``)."""
     lat, lon = from_unit_vectors(kin.unit)
@@ -76,6 +84,7 @@ def observe(
         "lat_rad": lat,
         "lon_rad": lon,
         "speed_mps": kin.speed_mps,
+        "speed_offset_mps": kin.speed_offset_mps,
         "heading_sin": v_east / speed,
         "heading_cos": v_north / speed,
         "distance_to_go_m": distance_to_go_m,
@@ -88,11 +97,27 @@ def observe(
     rel_pos = tree.xyz[j] - tree.xyz[:, None, :]  # same scenario, so the offsets cancel
     rel_vel = kin.velocity_mps[j] - kin.velocity_mps[:, None, :]
     norm = np.maximum(np.sqrt(np.einsum("ikd,ikd->ik", rel_pos, rel_pos)), 1e-9)
-    rate = np.einsum("ikd,ikd->ik", rel_pos, rel_vel) / norm
+    pos_dot_vel = np.einsum("ikd,ikd->ik", rel_pos, rel_vel)
+    rate = pos_dot_vel / norm
+    # the ownship's frame: its heading, and its right (heading × up)
+    heading = kin.velocity_mps / speed[:, None]
+    right = np.cross(heading, kin.unit)
+    # closest approach of the straight relative motion, from now on; and with the ownship a
+    # speed step faster or slower (its velocity along its heading changes, the neighbour's not)
+    t_cpa, d_cpa = _closest_approach(rel_pos, rel_vel)
+    step = speed_step_mps * heading[:, None, :]
+    _, d_faster = _closest_approach(rel_pos, rel_vel - step)
+    _, d_slower = _closest_approach(rel_pos, rel_vel + step)
     neighbours = _columns((len(ids), n_neighbours), NEIGHBOUR_FEATURES, {
         "distance_m": np.where(found, dist, neighbourhood_radius_m),
         "range_rate_mps": np.where(found, rate, 0.0),
         "altitude_diff_m": np.where(found, kin.altitude_m[j] - kin.altitude_m[:, None], 0.0),
+        "along_m": np.where(found, np.einsum("ikd,id->ik", rel_pos, heading), neighbourhood_radius_m),
+        "across_m": np.where(found, np.einsum("ikd,id->ik", rel_pos, right), 0.0),
+        "closest_approach_s": np.where(found, t_cpa, 0.0),
+        "closest_approach_m": np.where(found, d_cpa, neighbourhood_radius_m),
+        "closest_approach_faster_m": np.where(found, d_faster, neighbourhood_radius_m),
+        "closest_approach_slower_m": np.where(found, d_slower, neighbourhood_radius_m),
     })
 
     lat_deg, lon_deg = np.degrees(lat), np.degrees(lon)
@@ -105,6 +130,12 @@ def observe(
         neighbours=neighbours,
         grids=grids.astype(np.float32),
     )
+
+
+def _closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(time s ≥ 0, distance m) of the closest approach of straight relative motions [..., 3]."""
+    t = np.maximum(-np.einsum("...d,...d->...", rel_pos, rel_vel) / np.maximum(np.einsum("...d,...d->...", rel_vel, rel_vel), 1e-9), 0.0)
+    return t, np.linalg.norm(rel_pos + rel_vel * t[..., None], axis=-1)
 
 
 def _columns(shape, names: tuple[str, ...], values: dict[str, np.ndarray]) -> np.ndarray:

@@ -19,6 +19,8 @@ orders as in :mod:`torchrl_atc.keys`):
     lookahead:   value [B,S,N_ACTIONS] float64 (also as "lookahead" in every reset/step
                  reply when the session is configured with lookahead=True: one round trip
                  less)
+    plan:        [B,S] int64, the receding-horizon planner's action of each agent, in every
+                 reset/step reply when configured with plan_horizon > 0
 """
 
 from __future__ import annotations
@@ -28,8 +30,9 @@ from dataclasses import asdict, dataclass, field, fields, replace
 import numpy as np
 
 from torchrl_atc.data import ScenarioSet, default_source, load_source
-from torchrl_atc.keys import EVENTS, GRID_SHAPE, LOCAL_FEATURES, N_ACTIONS, NEIGHBOUR_FEATURES, REWARD_TERMS
+from torchrl_atc.keys import EVENTS, GRID_SHAPE, KEEP, LOCAL_FEATURES, N_ACTIONS, NEIGHBOUR_FEATURES, REWARD_TERMS
 from torchrl_atc.sim.config import SimConfig
+from torchrl_atc.sim.planning import plan
 from torchrl_atc.sim.simulator import Simulator
 from torchrl_atc.sim.slots import SlotMap, slots_needed
 
@@ -49,6 +52,7 @@ class SessionConfig:
     slots: int | None = None  # default: enough for every scenario of the pool
     options: dict = field(default_factory=dict)  # SimConfig fields to override
     lookahead: bool = False  # every reset/step reply also carries the look-ahead
+    plan_horizon: int = 0  # > 0: every reset/step reply also carries the planner's actions (sim.planning)
 
     @classmethod
     def from_dict(cls, values: dict) -> "SessionConfig":
@@ -208,6 +212,9 @@ class Session:
         if self.config.lookahead:
             extra["lookahead"] = np.zeros((*shape, N_ACTIONS))
             extra["lookahead"][where] = self.sim.lookahead()
+        if self.config.plan_horizon > 0:
+            extra["plan"] = np.full(shape, KEEP, dtype=np.int64)
+            extra["plan"][where] = plan(self.sim, self.config.plan_horizon)
         return extra | {
             "local": local, "neighbours": neighbours, "grids": grids, "mask": mask, "flight": flight,
             "scenario": self.scenario_index.copy(), "time_s": result.time_s,

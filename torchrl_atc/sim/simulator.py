@@ -75,6 +75,7 @@ class StepResult:
     active: np.ndarray  # [B]
     left: np.ndarray  # [B]
     conflict_pairs: np.ndarray  # [B] pairs that lost separation during the last step
+    lost_pairs: np.ndarray  # [P, 2] those pairs' global ids (smaller first); entering aircraft included
     done: np.ndarray  # [B] every flight of the scenario has left
     truncated: np.ndarray  # [B] the horizon cap ended the scenario first
 
@@ -94,6 +95,9 @@ class Simulator:
         self.routes = Routes(plans)
         self.n_flights = plans.n_flights
         self._window = 4
+        self.observing = True
+        """False: steps return the agents' ids but no observation features (faster: what what-if
+        rollouts on a :meth:`fork` need, which only count rewards)."""
         self._clock_offset_s: np.ndarray | None = None
 
     # ------------------------------------------------------------------ episode
@@ -146,7 +150,49 @@ class Simulator:
         self.status[ids] = np.where(key[ids] <= self._clock_s, ACTIVE, WAITING)
         self.active_ids = np.flatnonzero(self.status == ACTIVE)
         obs, _ = self._observe()
-        return self._result(obs, None, np.zeros(self.n_scenarios, dtype=np.int64))
+        return self._result(obs, None, np.zeros((0, 2), dtype=np.int64))
+
+    def fork(self, rows: np.ndarray) -> "Simulator":
+        """A new simulator whose scenario k is a copy of this one's scenario ``rows[k]`` in its
+        current state (a scenario may be copied many times): what-if rollouts that leave this
+        simulator untouched. The day's routes are shared, read-only. The copy does not build
+        observations (:attr:`observing`; set it to True to have them)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        n_f, n_b = self.n_flights, len(rows)
+        ids = (rows[:, None] * n_f + np.arange(n_f)).ravel()
+        new = object.__new__(Simulator)
+        new.config, new.routes, new.n_flights, new._window = self.config, self.routes, n_f, self._window
+        new.observing = False
+        new.n_scenarios = n_b
+        new.flight_of = np.tile(np.arange(n_f), n_b)
+        new.scenario_of = np.repeat(np.arange(n_b), n_f)
+        for name in ("entry_s", "dist_m", "seg", "offset_mps", "status"):
+            setattr(new, name, getattr(self, name)[ids].copy())
+        new._clock_offset_s, new._steps, new._clock_s = self._clock_offset_s[rows].copy(), self._steps[rows].copy(), self._clock_s
+        key = new.entry_s - new._clock_offset_s[new.scenario_of]
+        new._order = np.argsort(key, kind="stable")
+        new._key_sorted = key[new._order]
+        new._admitted = int(np.searchsorted(new._key_sorted, new._clock_s, side="right"))
+        new.active_ids = np.flatnonzero(new.status == ACTIVE)
+        new._ended = (self._ended[0][rows].copy(), self._ended[1][rows].copy())
+        return new
+
+    def kinematics(self) -> tuple[np.ndarray, Kinematic]:
+        """(ids, where they are and how they move) of the aircraft airborne now."""
+        ids = self.active_ids
+        seg, dist = self.seg[ids], self.dist_m[ids]
+        unit, alt = self.routes.position(seg, dist)
+        return ids, self._kinematic(ids, unit, alt)
+
+    @property
+    def steps(self) -> np.ndarray:
+        """[B] decision steps since each scenario's reset."""
+        return self._steps
+
+    @property
+    def ended(self) -> tuple[np.ndarray, np.ndarray]:
+        """([B] every flight has left, [B] the horizon cap ended it first), as of the last step."""
+        return self._ended
 
     @property
     def time_s(self) -> np.ndarray:
@@ -167,7 +213,7 @@ class Simulator:
         offset = self._offsets_after(np.asarray(actions), agents)
         present = np.concatenate((agents, self._entering()))
         traj = self._fly(present, offset[present])
-        conflict, pairs_per_scenario = self._conflicts(present, traj)
+        conflict, lost_pairs = self._conflicts(present, traj)
         n_a = len(agents)
         own = self._own_events(agents, traj.head(n_a))
 
@@ -198,7 +244,7 @@ class Simulator:
             mean_speed_mps=traj.mean_speed_mps[:n_a],
             left=traj.left[:n_a],
         )
-        return self._result(obs, transition, pairs_per_scenario)
+        return self._result(obs, transition, lost_pairs)
 
     # --------------------------------------------------------------- look-ahead
     def lookahead(self) -> np.ndarray:
@@ -349,13 +395,15 @@ class Simulator:
         return lost
 
     def _conflicts(self, present: np.ndarray, traj: Trajectory):
-        """Per present aircraft: lost separation during the step; per scenario: pair count."""
+        """Per present aircraft: lost separation during the step; the pairs that lost it
+        (global ids [P, 2], smaller first)."""
         sc = self.scenario_of[present]
         i, j = self._candidate_pairs(traj, sc)
         lost = self._pair_lost(traj, i, traj, j)
         n = len(present)
         flag = (np.bincount(i, lost, n) + np.bincount(j, lost, n)) > 0
-        return flag, np.bincount(sc[i[lost]], minlength=self.n_scenarios)
+        pairs = np.stack((present[i[lost]], present[j[lost]]), axis=1)
+        return flag, np.sort(pairs, axis=1)
 
     def _own_events(self, ids: np.ndarray, traj: Trajectory) -> np.ndarray:
         """The own-flight events of ``ids`` over the step ``traj`` (see :func:`reward.own_events`)."""
@@ -372,9 +420,11 @@ class Simulator:
         seg, dist = self.seg[ids], self.dist_m[ids]
         if unit is None:
             unit, alt = self.routes.position(seg, dist)
-        speed = speed_mps(self.routes, seg, self.offset_mps[ids])
-        kin = Kinematic(unit, alt, self.routes.direction(unit, seg) * speed[:, None], speed)
         tree = ScenarioTree(unit, sc)
+        within = reward.others_within(*tree.pairs(cfg.congestion_radius_m), len(ids))
+        if not self.observing:
+            return Observation.empty(ids, sc, flight), within
+        kin = self._kinematic(ids, unit, alt)
         obs = observe(
             ids,
             sc,
@@ -386,10 +436,16 @@ class Simulator:
             cfg.n_neighbours,
             cfg.neighbourhood_radius_m,
             (cfg.geohash_coarse, cfg.geohash_fine),
+            cfg.speed_step_mps,
         )
-        return obs, reward.others_within(*tree.pairs(cfg.congestion_radius_m), len(ids))
+        return obs, within
 
-    def _result(self, obs: Observation, transition: Transition | None, pairs: np.ndarray) -> StepResult:
+    def _kinematic(self, ids: np.ndarray, unit: np.ndarray, alt: np.ndarray) -> Kinematic:
+        seg = self.seg[ids]
+        speed = speed_mps(self.routes, seg, self.offset_mps[ids])
+        return Kinematic(unit, alt, self.routes.direction(unit, seg) * speed[:, None], speed, self.offset_mps[ids])
+
+    def _result(self, obs: Observation, transition: Transition | None, lost_pairs: np.ndarray) -> StepResult:
         counts = np.bincount(self.scenario_of * 3 + self.status, minlength=3 * self.n_scenarios).reshape(-1, 3)
         done = counts[:, LEFT] == self.n_flights
         truncated = ~done & (self._steps >= self.config.max_steps)
@@ -402,7 +458,8 @@ class Simulator:
             waiting=counts[:, WAITING],
             active=counts[:, ACTIVE],
             left=counts[:, LEFT],
-            conflict_pairs=pairs,
+            conflict_pairs=np.bincount(self.scenario_of[lost_pairs[:, 0]], minlength=self.n_scenarios),
+            lost_pairs=lost_pairs,
             done=done,
             truncated=truncated,
         )

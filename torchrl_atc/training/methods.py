@@ -56,7 +56,7 @@ class Method:
     norm_keys: list[tuple]  # (in_key, out_key) of each masked ObservationNorm fitted for it
     make_models: Callable[[TransformedEnv], Models]
     fixed_norms: list = field(default_factory=list)  # ObservationNorms that are not fitted here
-    parts: dict = field(default_factory=dict)  # files of frozen sub-policies, recorded in the checkpoint
+    parts: dict = field(default_factory=dict)  # how to build it again (sub-policy files, feature set): in the checkpoint
 
 
 @dataclass(frozen=True)
@@ -66,6 +66,7 @@ class EnvSettings:
     source: str | None = None  # the simulator side's default day when None
     reward: str = "medium"
     backend: str = "spawn"
+    plan_horizon: int = 0  # > 0: also observe the planner's actions (demonstrations)
 
 
 def make_env(settings: EnvSettings, method: Method, split: str, n: int, seed: int, norms=(), scenarios=None,
@@ -74,7 +75,7 @@ def make_env(settings: EnvSettings, method: Method, split: str, n: int, seed: in
     normalisation; ``reward_scale`` scales the reward for the critic (training only)."""
     env = TransformedEnv(
         ATCEnv(settings.source, split=split, scenarios=scenarios, num_scenarios=n, reward=settings.reward,
-               backend=settings.backend, seed=seed),
+               backend=settings.backend, seed=seed, plan_horizon=settings.plan_horizon, timeout_s=600.0),
         Compose(*method.transforms(), *[t.clone() for t in method.fixed_norms], *[t.clone() for t in norms]),
     )
     if reward_scale is not None:
@@ -106,8 +107,8 @@ def load_trained(settings: EnvSettings, method: Method, run: RunDir, split: str,
 
 
 # --------------------------------------------------------------- deep MARL
-def _deep_transforms():
-    return [deep_observation()]
+def _deep_transforms(local=None, neighbours=None):
+    return [deep_observation(local=local, neighbours=neighbours)]
 
 
 def _deep_models(env) -> Models:
@@ -116,9 +117,10 @@ def _deep_models(env) -> Models:
     return Models(policy=actor, actor=actor, critic=shared_critic(dim))
 
 
-def deep_marl() -> Method:
-    """Shared PPO over local features, neighbours and the two geohash grids."""
-    return Method("ppo", _deep_transforms, [(OBSERVATION, OBSERVATION)], _deep_models)
+def deep_marl(local: tuple[str, ...] | None = None, neighbours: tuple[str, ...] | None = None) -> Method:
+    """Shared PPO over local features, neighbours and the two geohash grids (``local`` /
+    ``neighbours``: the features to keep, by name; default all)."""
+    return Method("ppo", partial(_deep_transforms, local, neighbours), [(OBSERVATION, OBSERVATION)], _deep_models)
 
 
 # ----------------------------------------------------------------- DD-MARL
@@ -173,19 +175,31 @@ def ensemble(kbsf_policy: str | Path, deep_checkpoint: str | Path) -> Method:
 
 PPO_METHODS = ("ppo", "ddmarl", "ensemble")
 """The methods trained by ``recipes/ppo.py``."""
+FEATURE_SETS = {
+    "all": (None, None),
+    "paper": (("lat_rad", "lon_rad", "speed_mps", "heading_sin", "heading_cos", "distance_to_go_m", "lateness_s"),
+              ("distance_m", "range_rate_mps", "altitude_diff_m")),
+}
+"""Deep MARL's observation (local, neighbour feature names; None for all of them): ``paper``
+is the paper's state, without the speed offset, the neighbours' relative position and their
+closest approach (for the ablation that measures what those add)."""
 
 
 def parts_of(run: RunDir) -> dict:
-    """The sub-policy files a trained run was trained with (none but for the ensemble)."""
+    """What a trained run was built with (:func:`build`'s keywords: the ensemble's sub-policy
+    files, deep MARL's feature set)."""
     return checkpoint.load(run.checkpoint).get("parts", {}) if run.checkpoint.is_file() else {}
 
 
 def build(name: str, runs: str | Path, preset: str, kbsf_policy: str | Path | None = None,
-          deep_checkpoint: str | Path | None = None) -> Method:
+          deep_checkpoint: str | Path | None = None, features: str = "all") -> Method:
     """The method ``name``; the ensemble's sub-policies default to the KBSF and deep MARL
-    runs of the same preset under ``runs``."""
+    runs of the same preset under ``runs``; ``features`` names deep MARL's
+    :data:`FEATURE_SETS`."""
     if name == "ppo":
-        return deep_marl()
+        method = deep_marl(*FEATURE_SETS[features])
+        method.parts["features"] = features
+        return method
     if name == "ddmarl":
         return ddmarl()
     if name == "ensemble":

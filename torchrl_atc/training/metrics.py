@@ -8,27 +8,34 @@ from tensordict import TensorDictBase
 from torchrl_atc.keys import ACTION, ACTIONS, EVENT_VALUES, EVENTS, MASK, REWARD, REWARD_TERM_VALUES, REWARD_TERMS
 
 
-class DayReturns:
-    """The reward per aircraft of each training day as it ends: the evaluation's figure
-    (a whole day's reward over the day's flights), on the training scenarios.
+class DayTotals:
+    """The figures of each training day as it ends, as the evaluation reports them: its
+    reward per aircraft (a whole day's reward over the day's flights) and its losses of
+    separation (aircraft-steps), on the training scenarios.
 
     Per-batch means swing with the hour of the day that the batch covers; whole days do
-    not, so these make the learning curve. Rows are the collector's scenario rows, which
+    not, so these make the learning curves. Rows are the collector's scenario rows, which
     keep their order from batch to batch."""
 
     def __init__(self, rows: int, n_flights: int, reward_scale: float):
-        self.running = torch.zeros(rows, dtype=torch.float64)
+        self.running = torch.zeros(rows, 2, dtype=torch.float64)
         self.n_flights, self.reward_scale = n_flights, reward_scale
 
-    def update(self, batch: TensorDictBase) -> list[float]:
-        """Add a [rows, T] batch; the reward per aircraft of every day that ended in it."""
+    def update(self, batch: TensorDictBase) -> dict[str, list[float]]:
+        """Add a [rows, T] batch; ``day_reward_per_aircraft`` and ``day_losses_of_separation``
+        of every day that ended in it."""
         nxt = batch.get("next")
-        reward = (nxt.get(REWARD).squeeze(-1) * batch.get(MASK)).sum(-1).double() / self.reward_scale
+        mask = batch.get(MASK)
+        reward = (nxt.get(REWARD).squeeze(-1) * mask).sum(-1).double() / self.reward_scale
+        conflicts = (nxt.get(EVENT_VALUES)[..., EVENTS.index("conflict")] * mask).sum(-1).double()
+        step = torch.stack((reward, conflicts), dim=-1)  # [rows, T, 2]
         done = nxt.get("done").reshape(reward.shape)
-        ended = []
+        ended = {"day_reward_per_aircraft": [], "day_losses_of_separation": []}
         for t in range(reward.shape[1]):
-            self.running += reward[:, t]
-            ended += (self.running[done[:, t]] / self.n_flights).tolist()
+            self.running += step[:, t]
+            finished = self.running[done[:, t]]
+            ended["day_reward_per_aircraft"] += (finished[:, 0] / self.n_flights).tolist()
+            ended["day_losses_of_separation"] += finished[:, 1].tolist()
             self.running[done[:, t]] = 0.0
         return ended
 
