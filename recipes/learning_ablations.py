@@ -55,7 +55,9 @@ QUESTIONS = {
     ]),
     "ppo_features": ("ppo", [
         Variant("the paper's features", (("features", "paper"),)),
-        Variant("+ speed offset, relative position and closest approach of neighbours"),
+        Variant("+ speed offset, neighbours' relative position and straight-line closest approach",
+                (("features", "straight"),)),
+        Variant("+ closest pass predicted along the flight plans"),
     ]),
     "kbsf_features": ("kbsf", [
         Variant("raw local + neighbour vector", (("features", "raw"),)),

@@ -6,7 +6,8 @@
 
 For each fuel preset: KBSF (``recipes/kbsf.py``), then shared PPO, DD-MARL and the ensemble
 over the first two (``recipes/ppo.py --method ppo|ddmarl|ensemble``); then every method, the
-baseline and local search on the test scenarios (what ``torchrl-atc evaluate`` does). Writes
+baseline, local search and the references (the constant policies, the planner) on the test
+scenarios, with the unavoidable losses of separation and paired comparisons. Writes
 <out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/), results.md (with the paper's gains beside
 ours, the command and the time it took), results.json, test_rewards.png,
 action_distribution.png, training_curves.png (read from the runs' logs), and rollouts.mcap
@@ -27,7 +28,7 @@ import ppo
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.evaluation.compare import evaluate
-from torchrl_atc.evaluation.registry import PAPER_METHODS
+from torchrl_atc.evaluation.registry import TABLE_METHODS
 from torchrl_atc.evaluation.report import markdown, write
 from torchrl_atc.record import RolloutRecorder
 from torchrl_atc.training.methods import PPO_METHODS
@@ -74,7 +75,7 @@ def run(cfg: Config, command: str) -> dict:
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
-        results = evaluate(list(PAPER_METHODS), cfg.presets, "test", cfg.episodes, out, source, cfg.seed,
+        results = evaluate(list(TABLE_METHODS), cfg.presets, "test", cfg.episodes, out, source, cfg.seed,
                            recorder, record="ensemble")
     minutes = (time.perf_counter() - start) / 60
     results["command"], results["minutes"], results["source"] = command, minutes, source

@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from functools import partial
 
 import torch
@@ -40,8 +40,7 @@ from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.keys import MASK
 from torchrl_atc.modules.ppo import aircraft_transitions, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
-from torchrl_atc.sim import planning
-from torchrl_atc.training import checkpoint, imitation, methods
+from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import DayTotals, batch_metrics
 
@@ -58,8 +57,9 @@ class Config:
     runs: str = option("logs", "folder of the runs: this one goes to <runs>/<method>/<reward>/")
     kbsf: str | None = option(None, "ensemble: the KBSF policy (default: <runs>/kbsf/<reward>/kbsf.pt)")
     deep: str | None = option(None, "ensemble: the deep MARL checkpoint (default: <runs>/ppo/<reward>/checkpoint.pt)")
-    features: str = option("all", "ppo's observation: all features, or paper (the paper's state, without the "
-                                  "speed offset, relative positions and closest approaches)", choices=("all", "paper"))
+    features: str = option("all", "ppo's observation: all features; straight (without the closest passes predicted "
+                                  "along the flight plans); paper (the paper's state)",
+                           choices=tuple(methods.FEATURE_SETS))
     scenarios_per_env: int = option(4, "scenarios each environment steps at once")
     workers: int = option(1, "collector processes, each with its own simulator server")
     steps_per_batch: int = option(60, "environment steps per scenario per iteration")
@@ -75,14 +75,6 @@ class Config:
     lmbda: float = option(0.95, "GAE λ (a choice: the usual value)")
     entropy: float = option(0.01, "entropy bonus coefficient")
     reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)")
-    teacher: str = option("none", "start from the planner's demonstrations (planner: behaviour cloning of the "
-                                  "receding-horizon planner's actions before PPO) or not (none)",
-                          choices=("none", "planner"))
-    teacher_days: int = option(24, "scenario-days the planner flies for the demonstrations")
-    teacher_epsilon: float = option(0.2, "share of random actions while the planner demonstrates")
-    teacher_epochs: int = option(10, "behaviour-cloning passes over the demonstrations")
-    critic_warmup: int = option(0, "first iterations that train only the critic (so that a cloned actor meets "
-                                   "advantages that mean something)")
     validation_scenarios: int = option(4, "validation scenarios flown after training")
     seed: int = option(0, "seed of everything random")
     threads: int = option(1, "torch threads of the learner: the simulator servers run in processes of their own, "
@@ -116,15 +108,7 @@ def train(cfg: Config) -> dict:
     loss.set_keys(action=models.action_key, sample_log_prob=models.log_prob_key)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
 
-    iteration, frames_done, clone_losses = 0, 0, []
-    if cfg.teacher == "planner" and not (cfg.resume and run.checkpoint.exists()):
-        # A start from the planner's actions: its demonstrations, cloned into the actor
-        teaching = replace(settings, plan_horizon=planning.HORIZON)
-        demo_env = partial(methods.make_env, teaching, method, "train", cfg.scenarios_per_env, cfg.seed + 500, norms)
-        data = imitation.demonstrations(demo_env, cfg.teacher_days, cfg.teacher_epsilon, cfg.seed,
-                                        keys=models.actor.in_keys)
-        clone_losses = imitation.clone(models.actor, data, cfg.teacher_epochs, 256, cfg.lr, cfg.seed)
-        print(f"cloned {len(data)} planner decisions: cross-entropy {clone_losses[0]:.3f} -> {clone_losses[-1]:.3f}")
+    iteration, frames_done = 0, 0
     if cfg.resume and run.checkpoint.exists():
         state = checkpoint.load(run.checkpoint)
         models.actor.load_state_dict(state["actor"])
@@ -172,9 +156,7 @@ def train(cfg: Config) -> dict:
         for _ in range(cfg.epochs):
             for minibatch in buffer:
                 parts = loss(minibatch)
-                total = parts["loss_critic"]
-                if iteration >= cfg.critic_warmup:
-                    total = total + parts["loss_objective"] + parts["loss_entropy"]
+                total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
                 optim.zero_grad()
                 total.backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
@@ -217,7 +199,7 @@ def train(cfg: Config) -> dict:
     env.close()
     add_gains(validation)
     summary = {"method": method.name, "config": asdict(cfg), "iterations": iteration, "frames": frames_done,
-               "checkpoint": str(run.checkpoint), "clone_losses": clone_losses} | timing | {"validation": validation}
+               "checkpoint": str(run.checkpoint)} | timing | {"validation": validation}
     run.write_summary(summary)
     print(json.dumps({name: round(row["reward_per_aircraft"], 1) for name, row in validation.items()}))
     print(f"checkpoint, logs and summary in {run.path}/")

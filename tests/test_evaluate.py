@@ -52,9 +52,11 @@ def test_evaluate_names_every_missing_run_before_flying_anything(tmp_path, capsy
 
 def test_evaluate_refuses_an_unknown_method_in_one_line(capsys):
     assert cli(["evaluate", "--methods", "baseline,magic"]) == 2
+    from torchrl_atc.evaluation.registry import METHODS
+
     assert capsys.readouterr().err.strip() == (
-        "torchrl-atc: error: unknown methods magic; choose from baseline, local_search, speed_up, slow_down, kbsf, "
-        "ppo, ddmarl, ensemble")
+        f"torchrl-atc: error: unknown methods magic; choose from {', '.join(METHODS)}")
+    assert "planner" in METHODS and "speed_up" in METHODS
 
 
 def test_an_ensemble_is_evaluated_with_the_sub_policies_it_was_trained_with(trained, tmp_path):

@@ -153,27 +153,18 @@ def test_local_search_beats_the_baseline_and_kbsf_beats_random(validation_env):
     assert kbsf > random + 0.08 * abs(random)
 
 
-def test_the_compact_state_reads_the_most_threatening_neighbour():
+def test_the_compact_state_reads_the_predicted_closest_pass():
     from torchrl_atc.keys import LOCAL_FEATURES, NEIGHBOUR_FEATURES
-    from torchrl_atc.modules.kbsf import KBSF_FEATURES, MISS_CAP_M, kbsf_features
+    from torchrl_atc.modules.kbsf import KBSF_FEATURES, kbsf_features
 
-    local = torch.zeros(1, len(LOCAL_FEATURES))
-    local[0, LOCAL_FEATURES.index("lateness_s")] = 120.0
-    far = dict(distance_m=900e3, range_rate_mps=0.0, altitude_diff_m=0.0, along_m=900e3, across_m=0.0,
-               closest_approach_s=0.0, closest_approach_m=900e3, closest_approach_faster_m=900e3,
-               closest_approach_slower_m=900e3)
-    rows = [dict(far), dict(far), dict(far), dict(far)]
-    rows[1].update(closest_approach_s=600.0, closest_approach_m=8000.0, closest_approach_faster_m=11000.0,
-                   closest_approach_slower_m=5000.0)  # the threat: speeding up helps
-    rows[2].update(closest_approach_s=300.0, closest_approach_m=2000.0, altitude_diff_m=1500.0)  # closer, but 5000 ft apart
-    rows[3].update(closest_approach_s=3000.0, closest_approach_m=0.0)  # head-on, but 50 min away
-    neighbours = torch.tensor([[[r[n] for n in NEIGHBOUR_FEATURES] for r in rows]])
+    values = dict(lateness_s=120.0, speed_offset_mps=-5.0, distance_to_go_m=300e3, predicted_miss_m=8000.0,
+                  predicted_miss_s=600.0, predicted_miss_faster_m=11000.0, predicted_miss_slower_m=5000.0)
+    local = torch.tensor([[values.get(n, 7.0) for n in LOCAL_FEATURES]])
+    neighbours = torch.zeros(1, 4, len(NEIGHBOUR_FEATURES))
     state = dict(zip(KBSF_FEATURES, kbsf_features(local, neighbours)[0].tolist()))
-    assert state["lateness_s"] == 120.0
-    assert state["threat_closest_approach_m"] == 8000.0 and state["threat_closest_approach_s"] == 600.0
-    assert state["threat_faster_gain_m"] == 3000.0 and state["threat_slower_gain_m"] == -3000.0
-    alone = dict(zip(KBSF_FEATURES, kbsf_features(local, neighbours[:, [0]])[0].tolist()))
-    assert alone["threat_closest_approach_m"] == MISS_CAP_M and alone["threat_faster_gain_m"] == 0.0
+    assert state == {"lateness_s": 120.0, "speed_offset_mps": -5.0, "distance_to_go_m": 300e3,
+                     "predicted_miss_m": 8000.0, "predicted_miss_s": 600.0,
+                     "faster_gain_m": 3000.0, "slower_gain_m": -3000.0}  # speeding up would pass 3 km farther
 
 
 def test_a_perturbed_policy_takes_random_actions_at_its_rate():

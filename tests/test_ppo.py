@@ -170,24 +170,3 @@ def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(trained):
     # the sub-policies are frozen: only the arbitrator and its critic train
     assert all(not p.requires_grad for p in models.frozen["kbsf"].parameters())
     assert all(not p.requires_grad for p in models.frozen["deep"].parameters())
-
-
-def test_the_actor_learns_the_planners_actions_from_its_demonstrations(synthetic_day):
-    from functools import partial
-
-    from torchrl_atc.keys import PLAN
-    from torchrl_atc.training import imitation
-
-    settings = methods.EnvSettings(source=synthetic_day, plan_horizon=5)
-    method = methods.deep_marl()
-    norms = methods.fit_norms(settings, method, 2, seed=0, steps=40)
-    make_env = partial(methods.make_env, settings, method, "train", 2, 0, norms)
-    data = imitation.demonstrations(make_env, days=4, epsilon=0.2, seed=0, keys=[OBSERVATION])
-    assert set(data.get(PLAN).unique().tolist()) == {0, 1, 2}  # the planner uses every action here
-    torch.manual_seed(0)
-    actor = shared_actor(data.get(OBSERVATION).shape[-1])
-    losses = imitation.clone(actor, data, epochs=8, minibatch=128, lr=1e-3, seed=0)
-    assert losses[-1] < 0.8 * losses[0]
-    agree = (actor.get_dist(data).probs.argmax(-1) == data.get(PLAN)).double().mean().item()
-    majority = torch.bincount(data.get(PLAN)).max().item() / len(data)
-    assert agree > majority + 0.05  # it has learned more than the planner's most common action

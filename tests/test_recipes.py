@@ -63,7 +63,14 @@ def test_ablations_recipe_quick(tmp_path, data_dir):
 def test_paper_recipe_quick_is_the_readme_main_command(tmp_path, capsys, data_dir):
     results = paper.main(["--quick", "--out", str(tmp_path)])
     table = results["presets"]["medium"]
-    assert list(table) == ["baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble"]
+    assert list(table) == ["baseline", "speed_up", "slow_down", "local_search", "planner", "kbsf", "ppo", "ddmarl",
+                           "ensemble"]
+    unavoidable = results["unavoidable_losses_of_separation"]
+    assert len(unavoidable) == paper.QUICK["episodes"]
+    for row in table.values():  # no policy goes below what no speed choice can prevent
+        assert all(los >= u for los, u in zip(row["losses_of_separation_per_scenario"], unavoidable))
+    assert table["planner"]["reward_per_aircraft"] > table["local_search"]["reward_per_aircraft"]
+    assert set(results["paired"]["medium"]) >= {"ensemble - kbsf", "ensemble - ppo", "kbsf - speed_up"}
     md = (tmp_path / "results.md").read_text()
     assert md.startswith("`python recipes/paper.py --quick") and "| medium | ensemble |" in md
     assert "+12.1 %" in md  # the paper's ensemble gain sits beside ours

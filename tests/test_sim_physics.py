@@ -242,3 +242,44 @@ def test_bad_actions_are_refused():
         sim.step(np.array([KEEP, KEEP]))
     with pytest.raises(ValueError, match="0 \\(slow down\\)"):
         sim.step(np.array([3]))
+
+
+def _predicted(r, row):
+    return {n: r.observation.local[row, LOCAL_FEATURES.index(f"predicted_{n}")] for n in
+            ("miss_m", "miss_s", "miss_faster_m", "miss_slower_m")}
+
+
+def test_predicted_closest_pass_includes_inbound_flight_plans():
+    # A flies north along lon 0; B, not airborne yet, enters 60 km east of A's track 4 min from
+    # now and flies west along the parallel 120 km north of A: both reach the crossing together
+    north = northbound(0.0, 0.0, 1000.0, V, 0.0)
+    b_lat = 120_000 / DEG_M
+    b_start = 120_000 / V - 60_000 / V
+    west = [(b_lat, 60_000 / DEG_M, 350.0, b_start), (b_lat, -500_000 / DEG_M, 350.0, b_start + 560_000 / V)]
+    sim = Simulator(plans([north, west]))
+    r = sim.reset(np.zeros((1, 2)))
+    assert r.observation.ids.tolist() == [0]  # B enters at b_start > 0
+    miss = _predicted(r, 0)
+    assert miss["miss_m"] == pytest.approx(0.0, abs=300.0)  # a predicted hit after 120 km / V
+    assert miss["miss_s"] == pytest.approx(120_000 / V, abs=30.0)
+    # a speed step either way puts A 5 m/s × 522 s ≈ 2.6 km off the crossing when B gets there,
+    # and B, crossing at 90° with the same speed, then passes 2.6 km / √2 away
+    for name in ("miss_faster_m", "miss_slower_m"):
+        assert miss[name] == pytest.approx(5.0 * 120_000 / V / np.sqrt(2.0), rel=0.05)
+    off = Simulator(plans([north, west]), SimConfig(prediction_steps=0)).reset(np.zeros((1, 2)))
+    assert _predicted(off, 0)["miss_m"] == 50_000.0  # without the prediction: nothing within reach
+
+
+def test_predicted_closest_pass_follows_turns_a_straight_line_misses():
+    # C flies north 30 km west of A, abeam (a straight extrapolation keeps them 30 km apart),
+    # then turns towards A's track and reaches it just when A does, 100 km north
+    north = northbound(0.0, 0.0, 1000.0, V, 0.0)
+    west = -30_000 / DEG_M
+    turn = [(0.0, west, 350.0, 0.0), (60_000 / DEG_M, west, 350.0, 60_000 / V),
+            (100_000 / DEG_M, 0.0, 350.0, 100_000 / V), (400_000 / DEG_M, 100_000 / DEG_M, 350.0, 420_000 / V)]
+    sim = Simulator(plans([north, turn]), SimConfig(n_neighbours=1))
+    r = sim.reset(np.zeros((1, 2)))
+    cpa = r.observation.neighbours[0, 0, NEIGHBOUR_FEATURES.index("closest_approach_m")]
+    assert cpa == pytest.approx(30_000.0, rel=1e-3)  # the straight line: parallel, 30 km
+    miss = _predicted(r, 0)
+    assert miss["miss_m"] < 1_000.0 and miss["miss_s"] == pytest.approx(100_000 / V, abs=30.0)

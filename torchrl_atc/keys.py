@@ -30,6 +30,11 @@ LOCAL_FEATURES = (
     "heading_cos",
     "distance_to_go_m",
     "lateness_s",  # now minus the scheduled time of the current position: > 0 is late
+    # predicted from flight plans (sim.prediction): the closest pass to anyone within the horizon...
+    "predicted_miss_m",
+    "predicted_miss_s",  # ...when it comes
+    "predicted_miss_faster_m",  # ...and what it would be a speed step faster
+    "predicted_miss_slower_m",  # ...or slower
 )
 """The aircraft's own state, one value each."""
 NEIGHBOUR_FEATURES = (

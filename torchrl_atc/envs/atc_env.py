@@ -85,6 +85,8 @@ class ATCEnv(EnvBase):
         plan_horizon: > 0: also observe ("aircraft", "plan") [B, S], the receding-horizon
             planner's action for each slot, looking this many steps ahead
             (:mod:`torchrl_atc.sim.planning`; a reference that reads the simulator's future).
+        plan_coordinated: whether that planner lets only one of two aircraft that may meet
+            deviate.
         timeout_s: the longest one request to the simulator may take.
         data_dir: the data directory on the simulator's side (default: there,
             ``$TORCHRL_ATC_DATA`` or the user cache).
@@ -105,6 +107,7 @@ class ATCEnv(EnvBase):
         sim_options: dict | None = None,
         lookahead: bool = False,
         plan_horizon: int = 0,
+        plan_coordinated: bool = True,
         timeout_s: float = 60.0,
         data_dir: str | Path | None = None,
         device: str | torch.device = "cpu",
@@ -122,6 +125,7 @@ class ATCEnv(EnvBase):
             options=dict(sim_options or {}),
             lookahead=bool(lookahead),
             plan_horizon=int(plan_horizon),
+            plan_coordinated=bool(plan_coordinated),
         )
         self.backend = backend
         self.with_lookahead = lookahead

@@ -9,8 +9,8 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_atc.evaluation.days import fly_days
-from torchrl_atc.evaluation.registry import METHODS, Target, check
-from torchrl_atc.evaluation.scoring import add_avoidable, add_gains, score
+from torchrl_atc.evaluation.registry import METHODS, PAIRED, Target, check
+from torchrl_atc.evaluation.scoring import add_avoidable, add_gains, paired, score
 
 
 def evaluate(methods: list[str], presets: list[str], split: str = "test", episodes: int = 30,
@@ -49,6 +49,8 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
             if headroom:
                 add_avoidable(table, results["unavoidable_losses_of_separation"])
             results["presets"][preset] = table
+            results.setdefault("paired", {})[preset] = {
+                f"{a} - {b}": paired(table, a, b) for a, b in PAIRED if a in table and b in table}
     return results
 
 

@@ -14,16 +14,16 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
-from torchrl_atc.keys import (ACTION, EVENT_VALUES, EVENTS, LOCAL, LOCAL_FEATURES, MASK, N_ACTIONS, NEIGHBOURS,
-                              REWARD, REWARD_TERM_VALUES, REWARD_TERMS)
+from torchrl_atc.keys import (ACTION, EVENT_VALUES, EVENTS, LOCAL, LOCAL_FEATURES, MASK, N_ACTIONS, REWARD,
+                              REWARD_TERM_VALUES, REWARD_TERMS)
 from torchrl_atc.modules.ensemble import ARBITER_ACTION, SUBPOLICIES
-from torchrl_atc.modules.kbsf import KBSF_FEATURES, MISS_CAP_M, kbsf_features
+from torchrl_atc.sim.prediction import MISS_CAP_M
 
 LATENESS = LOCAL_FEATURES.index("lateness_s")
 SITUATIONS = ("clear", "threatened")
-"""An aircraft is threatened when a neighbour would pass it closer than KBSF's miss cap within
-its threat horizon (:mod:`torchrl_atc.modules.kbsf`), clear otherwise."""
-_THREAT = KBSF_FEATURES.index("threat_closest_approach_m")
+"""An aircraft is threatened when its predicted closest pass to anyone within the prediction
+horizon is under :data:`~torchrl_atc.sim.prediction.MISS_CAP_M`, clear otherwise."""
+_MISS = LOCAL_FEATURES.index("predicted_miss_m")
 
 
 @dataclass
@@ -74,7 +74,7 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
             if arbitration is None:
                 arbitration = torch.zeros(b, len(SITUATIONS), len(SUBPOLICIES), dtype=torch.int64)
             choice = td.get(ARBITER_ACTION)
-            threatened = kbsf_features(td.get(LOCAL), td.get(NEIGHBOURS))[..., _THREAT] < MISS_CAP_M
+            threatened = td.get(LOCAL)[..., _MISS] < MISS_CAP_M
             for s, where in enumerate((~threatened, threatened)):
                 for a in range(len(SUBPOLICIES)):
                     arbitration[:, s, a] += ((choice == a) & mask & where).sum(1)

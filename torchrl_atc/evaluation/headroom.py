@@ -55,6 +55,7 @@ def unavoidable_conflicts(plans: FlightPlans, shifts_s: np.ndarray, config: SimC
     (aircraft-steps, as evaluation counts them), the unavoidable ones among them, and which
     aircraft-steps those are."""
     sim = Simulator(plans, config or SimConfig())
+    sim.observing = False  # the runs only need who is where, not what each aircraft sees
     shifts = np.atleast_2d(shifts_s)
     n_f, n_b = plans.n_flights, len(shifts)
     n = n_f * n_b

@@ -98,7 +98,13 @@ METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
 """name → (target → (environment, policy))."""
 
 PAPER_METHODS = ("baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble")
-"""The paper's table, in its order: what ``torchrl-atc evaluate`` and ``recipes/paper.py`` fly."""
+"""The paper's table, in its order: what ``torchrl-atc evaluate`` flies by default."""
+TABLE_METHODS = ("baseline", "speed_up", "slow_down", "local_search", "planner", "kbsf", "ppo", "ddmarl", "ensemble")
+"""What ``recipes/paper.py`` flies: the paper's methods, and the references that say what is
+possible: the constant policies, and the planner that reads the simulator's future."""
+PAIRED = (("ensemble", "kbsf"), ("ensemble", "ppo"), ("ensemble", "speed_up"), ("kbsf", "speed_up"),
+          ("ppo", "speed_up"), ("ppo", "ddmarl"))
+"""The paired comparisons that reports give, where both methods were flown."""
 
 
 def run_files(method: str, runs: Path, preset: str) -> list[Path]:

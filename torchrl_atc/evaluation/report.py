@@ -50,6 +50,14 @@ def markdown(results: dict, paper: dict | None = None) -> str:
     for i, (preset, rows) in enumerate(results["presets"].items()):
         part = table(rows, {"fuel": preset}, None if paper is None else paper.get(preset, {}))
         lines += part if i == 0 else part[2:]
+    comparisons = results.get("paired", {})
+    if any(comparisons.values()):
+        lines += ["", "Paired comparisons on the same scenarios: mean difference of reward per aircraft ± its standard "
+                  "error, and that difference in standard errors.", "",
+                  "| fuel | comparison | difference | in standard errors |", "|---|---|---|---|"]
+        for preset, pairs in comparisons.items():
+            for name, p in pairs.items():
+                lines.append(f"| {preset} | {name} | {p['mean']:+.1f} ± {p['stderr']:.1f} | {p['paired_stderrs']:+.1f} |")
     return "\n".join(lines) + "\n"
 
 

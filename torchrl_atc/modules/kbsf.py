@@ -8,10 +8,10 @@ feature mean μ and scale σ), so its ``state_dict()`` is all a file needs
 :mod:`torchrl_atc.objectives.kbsf`.
 
 Features (:data:`KBSF_FEATURES`): a compact agent-centric state, read from the aircraft's local
-view (``("aircraft", "local")``) and its nearest neighbours (``("aircraft", "neighbours")``):
-how late it is, how far its speed is from the schedule's, how far it still has to go, and
-its most threatening neighbour: how close and how soon they would pass, and how much closer
-or farther a speed step either way would make them pass. A kernel over the raw local +
+view (``("aircraft", "local")``): how late it is, how far its speed is from the schedule's,
+how far it still has to go, and its predicted closest pass to anyone (along the flight
+plans, :mod:`torchrl_atc.sim.prediction`): how close, how soon, and how much closer or
+farther a speed step either way would make it. A kernel over the raw local +
 neighbour vector (19 or more standardised dimensions, latitude weighing as much as the
 nearest intruder's distance) averages over exactly the dimensions that decide the action,
 and at the widths where its estimates are not noise it is one constant action.
@@ -25,60 +25,29 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_atc.keys import ACTION, KEEP, LOCAL, LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS
+from torchrl_atc.keys import ACTION, KEEP, LOCAL, LOCAL_FEATURES, MASK, NEIGHBOURS
 
 KBSF_FEATURES = (
     "lateness_s",
     "speed_offset_mps",
     "distance_to_go_m",
-    "threat_closest_approach_m",  # MISS_CAP_M when no neighbour threatens
-    "threat_closest_approach_s",
-    "threat_faster_gain_m",  # how much farther apart a speed step faster would make them pass
-    "threat_slower_gain_m",  # ...and a step slower
+    "predicted_miss_m",  # the closest pass to anyone in the prediction horizon (sim.prediction)
+    "predicted_miss_s",
+    "faster_gain_m",  # how much farther that pass would be a speed step faster (negative: closer)
+    "slower_gain_m",  # ...and a speed step slower
 )
-"""The KBSF state of an aircraft."""
-THREAT_ALTITUDE_M = 609.6
-"""Choice: a neighbour within 2000 ft (two flight levels) may threaten: closer than the
-1000 ft minimum now, or about to be after a level change."""
-THREAT_HORIZON_S = 1200.0
-"""Choice: closest approaches within 20 min (five decision steps): the horizon in which a
-speed advisory still moves an aircraft a few kilometres."""
-MISS_CAP_M = 50_000.0
-"""Choice: a miss of more than 50 km (five separation minima) is no threat; misses are
-capped there, so that far traffic does not spread the kernel's states."""
+"""The KBSF state of an aircraft, from its local features."""
 
-_LOCAL = [LOCAL_FEATURES.index(n) for n in KBSF_FEATURES[:3]]
-_ALT, _CPA_S, _CPA_M, _FASTER, _SLOWER = (NEIGHBOUR_FEATURES.index(n) for n in (
-    "altitude_diff_m", "closest_approach_s", "closest_approach_m", "closest_approach_faster_m",
-    "closest_approach_slower_m"))
+_LOCAL = [LOCAL_FEATURES.index(n) for n in ("lateness_s", "speed_offset_mps", "distance_to_go_m", "predicted_miss_m",
+                                            "predicted_miss_s", "predicted_miss_faster_m", "predicted_miss_slower_m")]
 
 
 def kbsf_features(local: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
     """[..., len(KBSF_FEATURES)] the KBSF state of each aircraft, in float64, from its local
-    features [..., L] and its neighbours' [..., N, K]. The most threatening neighbour is the
-    one that would pass closest among those within :data:`THREAT_ALTITUDE_M` and closing
-    within :data:`THREAT_HORIZON_S`."""
-    local, neighbours = local.double(), neighbours.double()
-    cpa_s = neighbours[..., _CPA_S]
-    threat = (neighbours[..., _ALT].abs() < THREAT_ALTITUDE_M) & (cpa_s > 0) & (cpa_s <= THREAT_HORIZON_S)
-    miss = torch.where(threat, neighbours[..., _CPA_M].clamp(max=MISS_CAP_M), torch.full_like(cpa_s, MISS_CAP_M))
-    closest = miss.argmin(dim=-1, keepdim=True)
-    found = threat.gather(-1, closest).squeeze(-1)
-
-    def of_threat(column: int, capped: bool = False) -> torch.Tensor:
-        value = neighbours[..., column]
-        value = value.clamp(max=MISS_CAP_M) if capped else value
-        return value.gather(-1, closest).squeeze(-1)
-
-    threat_miss = miss.gather(-1, closest).squeeze(-1)
-    zero = torch.zeros_like(threat_miss)
-    return torch.stack((
-        *(local[..., i] for i in _LOCAL),
-        threat_miss,
-        torch.where(found, of_threat(_CPA_S), zero),
-        torch.where(found, of_threat(_FASTER, capped=True) - threat_miss, zero),
-        torch.where(found, of_threat(_SLOWER, capped=True) - threat_miss, zero),
-    ), dim=-1)
+    features [..., L] (the neighbours' [..., N, K] are not needed: the predicted closest pass
+    already summarises who threatens it, along the flight plans)."""
+    lateness, offset, to_go, miss, when, faster, slower = local.double()[..., _LOCAL].unbind(-1)
+    return torch.stack((lateness, offset, to_go, miss, when, faster - miss, slower - miss), dim=-1)
 
 
 def raw_features(local: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:

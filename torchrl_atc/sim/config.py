@@ -104,6 +104,14 @@ class SimConfig:
     """Choice: N nearest aircraft observed. Four covers the aircraft that can reach the
     ownship within a few steps on the reference day and keeps KBSF's state small."""
 
+    prediction_steps: int = 5
+    """Choice: conflicts are predicted 5 steps (20 min) ahead from the flight plans, as medium-term
+    conflict detection does (the ``predicted_miss_*`` observation features); 0 switches the
+    prediction off (the features then say "nothing within reach")."""
+    prediction_samples_per_step: int = 4
+    """Samples per step of a predicted trajectory (1 min apart); closest approaches between
+    samples are exact for the linear relative motion in between."""
+
     geohash_coarse: int = 3
     """Choice: geohash precision of the coarse 3×3 grid: 1.41°×1.41° cells (~110×156 km),
     so the grid spans ~400 km, about the congestion radius."""

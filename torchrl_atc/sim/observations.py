@@ -23,6 +23,7 @@ import numpy as np
 from torchrl_atc.geodesy import from_unit_vectors
 from torchrl_atc.keys import LOCAL_FEATURES, NEIGHBOUR_FEATURES
 from torchrl_atc.sim.geohash import grid_counts
+from torchrl_atc.sim.prediction import Prediction
 from torchrl_atc.sim.proximity import ScenarioTree
 
 
@@ -71,6 +72,7 @@ def observe(
     neighbourhood_radius_m: float,
     geohash_precisions: tuple[int, int],
     speed_step_mps: float,
+    prediction: Prediction,
 ) -> Observation:
     """Assemble the observation of every airborne aircraft (all arrays aligned with ``ids``)."""
     lat, lon = from_unit_vectors(kin.unit)
@@ -89,6 +91,10 @@ def observe(
         "heading_cos": v_north / speed,
         "distance_to_go_m": distance_to_go_m,
         "lateness_s": lateness_s,
+        "predicted_miss_m": prediction.miss_m,
+        "predicted_miss_s": prediction.miss_s,
+        "predicted_miss_faster_m": prediction.miss_faster_m,
+        "predicted_miss_slower_m": prediction.miss_slower_m,
     })
 
     idx, dist = tree.nearest(n_neighbours, neighbourhood_radius_m)

@@ -77,9 +77,11 @@ def _colour(n: int, i: np.ndarray, j: np.ndarray, rng: np.random.Generator) -> n
     return colour
 
 
-def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0) -> np.ndarray:
+def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool = True) -> np.ndarray:
     """[A] the planner's action for each current agent (aligned with the last observation's
-    ids), from ``horizon`` steps of look-ahead."""
+    ids), from ``horizon`` steps of look-ahead. ``coordinate``: of two agents that may meet,
+    only the one with the larger gain deviates; without, each takes its own best plan (as
+    good on the ELSA day, and what a policy that sees only its own state can learn)."""
     cfg = sim.config
     n_f = sim.n_flights
     agents = sim.active_ids
@@ -136,13 +138,14 @@ def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0) -> np.ndarray:
     best = gain.argmax(axis=1)
     best_gain = gain[np.arange(len(agents)), best]
     best = np.where(best_gain > 1e-9, best, _KEEP_PLAN)
-    # of two agents that may meet, only the one with the larger gain changes its plan
+    # of two agents that may meet, only the one with the larger gain changes its plan (if coordinated)
     wants = best != _KEEP_PLAN
     score = np.where(wants, best_gain, -np.inf)
     rival = np.full(len(agents), -np.inf)
     np.maximum.at(rival, i, np.where(wants[j], score[j], -np.inf))
     np.maximum.at(rival, j, np.where(wants[i], score[i], -np.inf))
-    best = np.where(wants & (score > rival), best, _KEEP_PLAN)
+    if coordinate:
+        best = np.where(wants & (score > rival), best, _KEEP_PLAN)
     return _FIRST[best].astype(np.int64)
 
 

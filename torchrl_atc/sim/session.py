@@ -53,6 +53,7 @@ class SessionConfig:
     options: dict = field(default_factory=dict)  # SimConfig fields to override
     lookahead: bool = False  # every reset/step reply also carries the look-ahead
     plan_horizon: int = 0  # > 0: every reset/step reply also carries the planner's actions (sim.planning)
+    plan_coordinated: bool = True  # the planner coordinates the agents that may meet
 
     @classmethod
     def from_dict(cls, values: dict) -> "SessionConfig":
@@ -214,7 +215,7 @@ class Session:
             extra["lookahead"][where] = self.sim.lookahead()
         if self.config.plan_horizon > 0:
             extra["plan"] = np.full(shape, KEEP, dtype=np.int64)
-            extra["plan"][where] = plan(self.sim, self.config.plan_horizon)
+            extra["plan"][where] = plan(self.sim, self.config.plan_horizon, coordinate=self.config.plan_coordinated)
         return extra | {
             "local": local, "neighbours": neighbours, "grids": grids, "mask": mask, "flight": flight,
             "scenario": self.scenario_index.copy(), "time_s": result.time_s,

@@ -28,6 +28,7 @@ from torchrl_atc.sim import reward
 from torchrl_atc.sim.config import SimConfig
 from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
 from torchrl_atc.sim.observations import Kinematic, Observation, observe
+from torchrl_atc.sim.prediction import predict
 from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, separation_lost
 
 WAITING, ACTIVE, LEFT = 0, 1, 2
@@ -437,6 +438,7 @@ class Simulator:
             cfg.neighbourhood_radius_m,
             (cfg.geohash_coarse, cfg.geohash_fine),
             cfg.speed_step_mps,
+            predict(self, cfg.prediction_steps, cfg.prediction_samples_per_step),
         )
         return obs, within
 

@@ -20,7 +20,7 @@ from torchrl.modules import ValueOperator
 
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.envs.transforms import deep_observation, masked_observation_norm
-from torchrl_atc.keys import GROUP, LOCAL, N_ACTIONS, NEIGHBOURS, OBSERVATION, REWARD
+from torchrl_atc.keys import GROUP, LOCAL, LOCAL_FEATURES, N_ACTIONS, NEIGHBOURS, OBSERVATION, REWARD
 from torchrl_atc.modules.ddmarl import IntruderEncoderNet
 from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, ChooseAction, frozen
 from torchrl_atc.modules.kbsf import KBSFPolicy
@@ -66,7 +66,6 @@ class EnvSettings:
     source: str | None = None  # the simulator side's default day when None
     reward: str = "medium"
     backend: str = "spawn"
-    plan_horizon: int = 0  # > 0: also observe the planner's actions (demonstrations)
 
 
 def make_env(settings: EnvSettings, method: Method, split: str, n: int, seed: int, norms=(), scenarios=None,
@@ -75,7 +74,7 @@ def make_env(settings: EnvSettings, method: Method, split: str, n: int, seed: in
     normalisation; ``reward_scale`` scales the reward for the critic (training only)."""
     env = TransformedEnv(
         ATCEnv(settings.source, split=split, scenarios=scenarios, num_scenarios=n, reward=settings.reward,
-               backend=settings.backend, seed=seed, plan_horizon=settings.plan_horizon, timeout_s=600.0),
+               backend=settings.backend, seed=seed, timeout_s=600.0),
         Compose(*method.transforms(), *[t.clone() for t in method.fixed_norms], *[t.clone() for t in norms]),
     )
     if reward_scale is not None:
@@ -175,14 +174,16 @@ def ensemble(kbsf_policy: str | Path, deep_checkpoint: str | Path) -> Method:
 
 PPO_METHODS = ("ppo", "ddmarl", "ensemble")
 """The methods trained by ``recipes/ppo.py``."""
+_PAPER_LOCAL = ("lat_rad", "lon_rad", "speed_mps", "heading_sin", "heading_cos", "distance_to_go_m", "lateness_s")
 FEATURE_SETS = {
     "all": (None, None),
-    "paper": (("lat_rad", "lon_rad", "speed_mps", "heading_sin", "heading_cos", "distance_to_go_m", "lateness_s"),
-              ("distance_m", "range_rate_mps", "altitude_diff_m")),
+    "straight": (tuple(n for n in LOCAL_FEATURES if not n.startswith("predicted_")), None),
+    "paper": (_PAPER_LOCAL, ("distance_m", "range_rate_mps", "altitude_diff_m")),
 }
-"""Deep MARL's observation (local, neighbour feature names; None for all of them): ``paper``
-is the paper's state, without the speed offset, the neighbours' relative position and their
-closest approach (for the ablation that measures what those add)."""
+"""Deep MARL's observation (local, neighbour feature names; None for all of them), for the
+ablations that measure what the features add: ``paper`` is the paper's state; ``straight``
+adds the speed offset and the neighbours' relative positions and straight-line closest
+approaches; ``all`` adds the closest pass predicted along the flight plans."""
 
 
 def parts_of(run: RunDir) -> dict:

@@ -1,0 +1,124 @@
+"""Conflict prediction from flight plans: how close each aircraft will pass anyone in the
+next minutes if all keep their speeds, and if it alone flies a speed step faster or slower
+(numpy only).
+
+What medium-term conflict detection tools show a controller: every aircraft's trajectory
+along its planned route (turns and level changes included, not a straight extrapolation),
+those that will enter the sector in that time included (their flight plans are known), and
+the smallest horizontal distance to anyone at less than the vertical minimum. The
+trajectories are flown with the simulator's own kinematics over the whole horizon at once
+(:func:`~torchrl_atc.sim.kinematics.fly`, speeds held); between samples relative motion is
+linear, so each interval's closest approach is exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from torchrl_atc.geodesy import EARTH_RADIUS_M
+from torchrl_atc.sim.kinematics import fly
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree
+
+MISS_CAP_M = 50_000.0
+"""Choice: a predicted miss of more than 50 km (five separation minima) is reported as 50 km:
+nothing to act on, and a bounded feature."""
+
+
+@dataclass
+class Prediction:
+    """Per agent: the predicted closest pass to anyone within the horizon (capped at
+    :data:`MISS_CAP_M`), when it happens (s from now; the horizon when nothing passes within
+    the cap), and the closest pass if the agent alone held a speed step more or less."""
+
+    miss_m: np.ndarray
+    miss_s: np.ndarray
+    miss_faster_m: np.ndarray
+    miss_slower_m: np.ndarray
+
+    @classmethod
+    def nothing(cls, n: int, horizon_s: float) -> "Prediction":
+        cap = np.full(n, MISS_CAP_M)
+        return cls(cap, np.full(n, horizon_s), cap.copy(), cap.copy())
+
+
+def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
+    """The :class:`Prediction` of every current agent of ``sim`` (a
+    :class:`~torchrl_atc.sim.simulator.Simulator`), aligned with its active ids."""
+    cfg = sim.config
+    agents = sim.active_ids
+    horizon_s = horizon_steps * cfg.step_s
+    if horizon_steps <= 0 or len(agents) == 0:
+        return Prediction.nothing(len(agents), horizon_s)
+    upto = int(np.searchsorted(sim._key_sorted, sim._clock_s + horizon_s, side="right"))
+    inbound = sim._order[sim._admitted:upto]
+    present = np.concatenate((agents, inbound))
+    n_a, substeps = len(agents), horizon_steps * samples_per_step
+
+    def flown(ids: np.ndarray, offset: np.ndarray):
+        traj, _ = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
+                      sim._t0(ids), horizon_s, substeps, 4 * horizon_steps)
+        return traj
+
+    keep = flown(present, sim.offset_mps[present])
+    band = cfg.max_speed_offset_mps
+    faster = flown(agents, np.minimum(sim.offset_mps[agents] + cfg.speed_step_mps, band))
+    slower = flown(agents, np.maximum(sim.offset_mps[agents] - cfg.speed_step_mps, -band))
+
+    # pairs that may pass within the cap: near each other at some step boundary, give or take
+    # how far anyone flies in half a step
+    scenario = sim.scenario_of[present]
+    reach = MISS_CAP_M + keep.max_speed_mps * cfg.step_s + cfg.speed_step_mps * horizon_s
+    n = len(present)
+    found = [i * n + j for i, j in (ScenarioTree(keep.unit_at(s), scenario).pairs(reach)
+                                    for s in range(0, substeps + 1, samples_per_step))]
+    i, j = np.divmod(np.unique(np.concatenate(found)), n)
+    if len(i) == 0:
+        return Prediction.nothing(n_a, horizon_s)
+    i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
+    mine = i < n_a
+    i, j = i[mine], j[mine]
+    if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
+        lim = cfg.vertical_separation_m - VERTICAL_EPS_M
+        dh = keep.altitude_m[j] - keep.altitude_m[i]
+        near = ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
+        i, j = i[near], j[near]
+        if len(i) == 0:
+            return Prediction.nothing(n_a, horizon_s)
+
+    t = keep.t0_s[:, None] + horizon_s / substeps * np.arange(substeps + 1)  # [N, S+1]
+    everyone = keep.sample_units(np.arange(len(present)))  # each aircraft's samples once, then per pair
+    units_j, alt_j, window_j = everyone[j], keep.altitude_m[j], (keep.start_s[j], keep.end_s[j])
+    vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
+    out = []
+    for traj, units in ((keep, everyone), (faster, None), (slower, None)):
+        units = units if units is not None else traj.sample_units(np.arange(n_a))
+        miss, when = _closest(units[i], traj.altitude_m[i], (traj.start_s[i], traj.end_s[i]),
+                              units_j, alt_j, window_j, t[j], vertical)
+        best = np.full(n_a, MISS_CAP_M)
+        np.minimum.at(best, i, np.minimum(miss, MISS_CAP_M))
+        at = np.full(n_a, horizon_s)
+        hit = (miss <= best[i]) & (miss < MISS_CAP_M)  # the pair that sets each agent's closest pass
+        at[i[hit]] = (when - t[j][:, 0])[hit]
+        out.append((best, at))
+    return Prediction(out[0][0], out[0][1], out[1][0], out[2][0])
+
+
+def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):
+    """[M] the smallest horizontal distance of pairs over their sampled trajectories, at
+    instants when both are airborne (and closer than ``vertical_m`` vertically, if given),
+    and [M] when it happens (inf where never)."""
+    r0 = (unit_b[:, :-1] - unit_a[:, :-1]) * EARTH_RADIUS_M  # [M, S, 3]
+    dr = (unit_b[:, 1:] - unit_a[:, 1:]) * EARTH_RADIUS_M - r0
+    tau = np.clip(-np.einsum("msk,msk->ms", r0, dr) / np.maximum(np.einsum("msk,msk->ms", dr, dr), 1e-9), 0.0, 1.0)
+    dist = np.linalg.norm(r0 + dr * tau[..., None], axis=-1)
+    at = t[:, :-1] + tau * (t[:, 1:] - t[:, :-1])
+    ok = (at >= np.maximum(window_a[0], window_b[0])[:, None]) & (at <= np.minimum(window_a[1], window_b[1])[:, None])
+    if vertical_m is not None:
+        dh = (alt_b[:, :-1] + tau * (alt_b[:, 1:] - alt_b[:, :-1])) - (alt_a[:, :-1] + tau * (alt_a[:, 1:] - alt_a[:, :-1]))
+        ok &= np.abs(dh) < vertical_m - VERTICAL_EPS_M
+    dist = np.where(ok, dist, np.inf)
+    k = dist.argmin(axis=1)
+    rows = np.arange(len(dist))
+    return dist[rows, k], np.where(np.isfinite(dist[rows, k]), at[rows, k], np.inf)
