@@ -7,6 +7,7 @@ import torch
 
 import ablations
 import kbsf
+import learning_ablations
 import paper
 from torchrl_atc.cli.options import parse
 from torchrl_atc.modules.kbsf import KBSFPolicy
@@ -58,6 +59,19 @@ def test_ablations_recipe_quick(tmp_path, data_dir):
     md = (tmp_path / "results.md").read_text()
     assert "### low, band ± 40 m/s" in md and json.loads((tmp_path / "results.json").read_text())["questions"] == {
         "band": ["low", "low, band ± 40 m/s"]}
+
+
+def test_learning_ablations_recipe_quick_pairs_each_variant_with_the_reference(tmp_path, data_dir):
+    results = learning_ablations.main(["--quick", "--only", "kbsf_features", "--seeds", "0", "--out", str(tmp_path)])
+    raw, compact = (results["questions"]["kbsf_features"][v.name] for v in learning_ablations.QUESTIONS["kbsf_features"][1])
+    assert raw["paired_difference"] == 0 and raw["paired_stderr"] == 0  # the first variant is the reference
+    assert compact["paired_difference"] == pytest.approx(compact["reward_per_aircraft"] - raw["reward_per_aircraft"])
+    assert len(compact["per_seed"]) == 1 and sum(compact["actions"].values()) == pytest.approx(1)
+    # each variant trained with its own settings, in its own run folder
+    runs = tmp_path / "runs" / "kbsf_features"
+    assert [KBSFPolicy.load(RunDir(runs / f"variant{k}" / "seed0", "kbsf", "medium").policy).features
+            for k in (0, 1)] == ["raw", "compact"]
+    assert "## kbsf_features" in (tmp_path / "results.md").read_text()
 
 
 def test_paper_recipe_quick_is_the_readme_main_command(tmp_path, capsys, data_dir):
