@@ -159,6 +159,7 @@ def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(trained):
     for _ in range(150):
         with torch.no_grad():
             td = models.policy(td)
+        td_seen = td
         mask = td[MASK]
         choice, action = td[ARBITER_ACTION][mask], td[ACTION][mask]
         assert torch.equal(action[choice == 0], td[KBSF_ACTION][mask][choice == 0])
@@ -167,6 +168,13 @@ def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(trained):
         td = env.step(td)["next"]
     env.close()
     assert (seen > 0).all()  # both sub-policies were used
+    # the arbitrator saw the state and both proposals, one-hot
+    state, seen_by_arbiter = td_seen[methods.KBSF_OBSERVATION], td_seen[methods.ARBITER_OBSERVATION]
+    n = state.shape[-1]
+    assert torch.equal(seen_by_arbiter[..., :n], state)
+    for proposal, key in ((seen_by_arbiter[..., n:n + 3], KBSF_ACTION), (seen_by_arbiter[..., n + 3:], DEEP_ACTION)):
+        assert torch.equal(proposal.sum(-1), torch.ones_like(proposal[..., 0]))
+        assert torch.equal(proposal.argmax(-1), td_seen[key])
     # the sub-policies are frozen: only the arbitrator and its critic train
     assert all(not p.requires_grad for p in models.frozen["kbsf"].parameters())
     assert all(not p.requires_grad for p in models.frozen["deep"].parameters())

@@ -113,15 +113,16 @@ def figures(results: dict, out: Path) -> list[Path]:
 
 
 CURVES = (
-    ("day_reward_per_aircraft", "reward per aircraft (training days)", 10),
-    ("day_losses_of_separation", "LoS aircraft-steps (training days)", 10),
-    ("explained_variance", "critic's explained variance", 1),
-    ("entropy", "policy entropy (nats)", 1),
-    ("kl_approx", "approximate KL per update", 1),
+    ("day_reward_per_aircraft", "reward per aircraft (training days)", 10, None),
+    ("day_losses_of_separation", "LoS aircraft-steps (training days)", 10, None),
+    ("explained_variance", "critic's explained variance", 1, (-0.5, 1.05)),
+    ("entropy", "policy entropy (nats)", 1, None),
+    ("kl_approx", "approximate KL per update", 1, None),
 )
 """What the training curves show of each PPO-trained run: (logged scalar, axis label, moving
-average window in points). Whole training days for the outcome; per-iteration PPO
-diagnostics for whether the critic and the policy learn."""
+average window in points, y range or None for the data's). Whole training days for the
+outcome; per-iteration PPO diagnostics for whether the critic and the policy learn (the
+explained variance of a fresh critic starts far below zero: its axis is cut at −0.5)."""
 
 
 def training_curves(runs: str | Path, presets: list[str], out: Path) -> Path | None:
@@ -135,7 +136,7 @@ def training_curves(runs: str | Path, presets: list[str], out: Path) -> Path | N
                              squeeze=False)
     found = False
     for column, preset in enumerate(presets):
-        for row, (name, label, window) in enumerate(CURVES):
+        for row, (name, label, window, y_range) in enumerate(CURVES):
             ax = axes[row][column]
             for method in PPO_METHODS:
                 rows = RunDir(runs, method, preset).scalars(name)
@@ -146,6 +147,8 @@ def training_curves(runs: str | Path, presets: list[str], out: Path) -> Path | N
                 ax.plot(steps[len(steps) - len(smooth):] / 1000, smooth, label=method)
                 found = True
             ax.set_ylabel(label, fontsize=8)
+            if y_range is not None:
+                ax.set_ylim(*y_range)
             if row == 0:
                 ax.set_title(f"{preset} fuel: training")
         axes[len(CURVES) - 1][column].set_xlabel("environment steps (thousands)")

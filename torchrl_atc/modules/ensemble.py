@@ -3,9 +3,12 @@ whether the KBSF policy or the deep MARL policy acts.
 
 Composed of TensorDictModules so it drops into any TorchRL loop::
 
-    TensorDictSequential(arbitrator, kbsf, deep, ChooseAction())
+    TensorDictSequential(kbsf, deep, Proposals(state_key, out_key), arbitrator, ChooseAction())
 
-The arbitrator samples ("aircraft", "arbiter_action") (0 = KBSF, 1 = deep MARL) with its log
+The arbitrator sees the state and what each sub-policy proposes there (:class:`Proposals`,
+one-hot): where the two agree its choice changes nothing, so without the proposals it has
+to learn both sub-policies before it can learn where they differ (our addition to the
+paper's arbitrator, which sees the state only). It samples ("aircraft", "arbiter_action") (0 = KBSF, 1 = deep MARL) with its log
 probability; the frozen sub-policies write ("aircraft", "kbsf_action") and
 ("aircraft", "deep_action"); :class:`ChooseAction` writes the chosen one into
 ("aircraft", "action"), which the simulator executes. Only the arbitrator's choice enters
@@ -19,11 +22,25 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_atc.keys import ACTION, GROUP, KEEP, MASK
+from torchrl_atc.keys import ACTION, GROUP, KEEP, MASK, N_ACTIONS
 
 ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION = (GROUP, "arbiter_action"), (GROUP, "kbsf_action"), (GROUP, "deep_action")
 SUBPOLICIES = ("kbsf", "deep_marl")
 """What each arbitrator action chooses."""
+
+
+class Proposals(TensorDictModuleBase):
+    """``out_key`` = the state ``state_key`` [..., F] followed by the KBSF and the deep
+    policy's actions, one-hot [..., F + 2·3]: the arbitrator's input."""
+
+    def __init__(self, state_key, out_key):
+        super().__init__()
+        self.in_keys, self.out_keys = [state_key, KBSF_ACTION, DEEP_ACTION], [out_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        state = tensordict.get(self.in_keys[0])
+        onehot = [torch.nn.functional.one_hot(tensordict.get(k), N_ACTIONS).to(state.dtype) for k in self.in_keys[1:]]
+        return tensordict.set(self.out_keys[0], torch.cat([state, *onehot], dim=-1))
 
 
 class ChooseAction(TensorDictModuleBase):

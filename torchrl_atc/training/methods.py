@@ -22,13 +22,14 @@ from torchrl_atc.envs import ATCEnv
 from torchrl_atc.envs.transforms import deep_observation, masked_observation_norm
 from torchrl_atc.keys import GROUP, LOCAL, LOCAL_FEATURES, N_ACTIONS, NEIGHBOURS, OBSERVATION, REWARD
 from torchrl_atc.modules.ddmarl import IntruderEncoderNet
-from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, ChooseAction, frozen
+from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, ChooseAction, Proposals, frozen
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.modules.ppo import KEYS, categorical_actor, mlp, shared_actor, shared_critic
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
 
 KBSF_OBSERVATION = (GROUP, "kbsf_observation")
+ARBITER_OBSERVATION = (GROUP, "arbiter_observation")  # the state and both proposals (modules.ensemble.Proposals)
 LOCAL_NORM, NEIGHBOURS_NORM = (GROUP, "local_norm"), (GROUP, "neighbours_norm")
 
 
@@ -154,10 +155,11 @@ def _ensemble_models(kbsf_path: str, deep_checkpoint: str, env) -> Models:
     deep.load_state_dict(checkpoint.load(deep_checkpoint)["actor"])
     frozen(deep)
     kbsf_dim = env.observation_spec[KBSF_OBSERVATION].shape[-1]
-    arbiter = categorical_actor(mlp(kbsf_dim, 2), in_keys=[KBSF_OBSERVATION], action_key=ARBITER_ACTION,
-                                log_prob_key=(GROUP, "arbiter_log_prob"))
+    arbiter = categorical_actor(mlp(kbsf_dim + 2 * N_ACTIONS, 2), in_keys=[ARBITER_OBSERVATION],
+                                action_key=ARBITER_ACTION, log_prob_key=(GROUP, "arbiter_log_prob"))
     critic = ValueOperator(mlp(kbsf_dim, 1), in_keys=[KBSF_OBSERVATION], out_keys=[KEYS["value"]])
-    policy = TensorDictSequential(arbiter, kbsf, deep, ChooseAction())
+    policy = TensorDictSequential(kbsf, deep, Proposals(KBSF_OBSERVATION, ARBITER_OBSERVATION), arbiter,
+                                  ChooseAction())
     return Models(policy=policy, actor=arbiter, critic=critic, action_key=ARBITER_ACTION,
                   log_prob_key=(GROUP, "arbiter_log_prob"), frozen={"kbsf": kbsf, "deep": deep})
 
