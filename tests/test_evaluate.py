@@ -24,12 +24,17 @@ def test_evaluate_scores_every_method_and_writes_table_json_figures(trained, tmp
     assert len(table["kbsf"]["per_scenario"]) == 2 and table["kbsf"]["stderr"] > 0
     shares = table["ensemble"]["arbitration"]
     assert abs(shares["kbsf"] + shares["deep_marl"] - 1) < 1e-9
+    by_situation = table["ensemble"]["arbitration_by_situation"]
+    assert sum(row["share_of_aircraft_steps"] for row in by_situation.values()) == pytest.approx(1)
+    overall = sum(row["share_of_aircraft_steps"] * row["kbsf"] for row in by_situation.values())
+    assert overall == pytest.approx(shares["kbsf"])  # the situations split the same choices
     # hurrying all day costs fuel and wins back lateness; local search trades them step by step
     speed_up, baseline = table["speed_up"], table["baseline"]
     assert speed_up["terms_per_aircraft"]["fuel"] < baseline["terms_per_aircraft"]["fuel"] == 0.0
     assert speed_up["mean_lateness_min"] < baseline["mean_lateness_min"]
     md = (out / "results.md").read_text()
     assert "| medium | ensemble |" in md and md in capsys.readouterr().out
+    assert "| medium | ensemble | threatened |" in md  # where the ensemble uses which
     assert "paper's gain" not in md  # no paper figures given: no empty column
     for png in ("test_rewards.png", "action_distribution.png", "training_curves.png"):  # the last from the logs
         assert (out / png).read_bytes()[:4] == b"\x89PNG"

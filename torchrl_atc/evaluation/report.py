@@ -58,6 +58,16 @@ def markdown(results: dict, paper: dict | None = None) -> str:
         for preset, pairs in comparisons.items():
             for name, p in pairs.items():
                 lines.append(f"| {preset} | {name} | {p['mean']:+.1f} ± {p['stderr']:.1f} | {p['paired_stderrs']:+.1f} |")
+    arbitrated = {(preset, m): row["arbitration_by_situation"] for preset, rows in results["presets"].items()
+                  for m, row in rows.items() if "arbitration_by_situation" in row}
+    if arbitrated:
+        lines += ["", "Where the ensemble uses which sub-policy: *threatened* aircraft-steps have a closest pass under "
+                  "50 km predicted along the flight plans, the others are *clear*.", "",
+                  "| fuel | method | situation | share of aircraft-steps | KBSF | deep MARL |", "|---|---|---|---|---|---|"]
+        for (preset, method), situations in arbitrated.items():
+            for name, row in situations.items():
+                lines.append(f"| {preset} | {method} | {name} | {row['share_of_aircraft_steps']:.2f} | {row['kbsf']:.2f} | "
+                             f"{row['deep_marl']:.2f} |")
     return "\n".join(lines) + "\n"
 
 
