@@ -30,6 +30,7 @@ from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, Perturbed, ScheduledBaseline
+from torchrl_atc.modules.kbsf import FEATURE_SETS
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions, width_grid
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
@@ -50,8 +51,8 @@ class Config:
     validation_scenarios: int = option(4, "validation scenarios that score each width")
     collect_scenarios: int = option(16, "scenarios stepped at once while collecting")
     features: str = option("compact", "the state KBSF works on: compact (lateness, speed offset, distance to go "
-                                      "and the most threatening neighbour) or raw (every local and neighbour feature)",
-                           choices=("compact", "raw"))
+                                      "and the predicted closest pass) or raw (the paper's local and neighbour features)",
+                           choices=tuple(FEATURE_SETS))
     behaviour: str = option("random", "the policy that samples transitions: random, or speed_up / local_search "
                                       "with a random action at --epsilon of the aircraft-steps",
                             choices=("random", "speed_up", "local_search"))

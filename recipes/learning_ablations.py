@@ -20,7 +20,6 @@ Writes <out>/results.json and results.md, and keeps every run under <out>/runs/.
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
@@ -34,6 +33,7 @@ from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days, score
+from torchrl_atc.evaluation.scoring import paired
 from torchrl_atc.keys import ACTIONS
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.training import methods
@@ -60,7 +60,7 @@ QUESTIONS = {
         Variant("+ closest pass predicted along the flight plans"),
     ]),
     "kbsf_features": ("kbsf", [
-        Variant("raw local + neighbour vector", (("features", "raw"),)),
+        Variant("the paper's local + neighbour vector", (("features", "raw"),)),
         Variant("compact state: lateness, speed offset, distance to go, most threatening neighbour"),
     ]),
     "kbsf_behaviour": ("kbsf", [
@@ -113,20 +113,18 @@ def train_and_fly(recipe: str, variant: Variant, seed: int, cfg: Config, source:
 def compare(rows: dict[str, list[dict]]) -> dict:
     """Per variant: means over seeds and scenarios, and the paired difference to the first."""
     names = list(rows)
-    reference = [x for r in rows[names[0]] for x in r["per_scenario"]]
+    pooled = {name: {"per_scenario": [x for r in rows[name] for x in r["per_scenario"]]} for name in names}
     out = {}
     for name in names:
-        values = [x for r in rows[name] for x in r["per_scenario"]]
-        d = [v - w for v, w in zip(values, reference)]
-        mean = sum(d) / len(d)
-        se = math.sqrt(sum((x - mean) ** 2 for x in d) / max(len(d) - 1, 1) / len(d))
+        values = pooled[name]["per_scenario"]
+        difference = paired(pooled, name, names[0])  # (seed, scenario) pairs in the same order for every variant
         out[name] = {
             "reward_per_aircraft": sum(values) / len(values),
             "per_seed": [r["reward_per_aircraft"] for r in rows[name]],
             "losses_of_separation": sum(r["losses_of_separation"] for r in rows[name]) / len(rows[name]),
             "actions": {a: sum(r["actions"][a] for r in rows[name]) / len(rows[name]) for a in ACTIONS},
-            "paired_difference": mean,
-            "paired_stderr": se,
+            "paired_difference": difference["mean"],
+            "paired_stderr": difference["stderr"],
         }
     return out
 

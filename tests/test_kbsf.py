@@ -167,6 +167,20 @@ def test_the_compact_state_reads_the_predicted_closest_pass():
                      "faster_gain_m": 3000.0, "slower_gain_m": -3000.0}  # speeding up would pass 3 km farther
 
 
+def test_the_raw_state_is_the_papers_and_sees_no_prediction():
+    from torchrl_atc.keys import LOCAL_FEATURES, NEIGHBOUR_FEATURES, PAPER_LOCAL_FEATURES, PAPER_NEIGHBOUR_FEATURES
+    from torchrl_atc.modules.kbsf import raw_features
+
+    # every feature's value is its own index, so the state names what it selected
+    local = torch.arange(len(LOCAL_FEATURES), dtype=torch.float32)[None]
+    neighbours = 100 + torch.arange(2 * len(NEIGHBOUR_FEATURES), dtype=torch.float32).reshape(1, 2, -1)
+    state = raw_features(local, neighbours)[0].tolist()
+    paper_local = [float(LOCAL_FEATURES.index(n)) for n in PAPER_LOCAL_FEATURES]
+    paper_neighbours = [100.0 + k * len(NEIGHBOUR_FEATURES) + NEIGHBOUR_FEATURES.index(n)
+                        for k in range(2) for n in PAPER_NEIGHBOUR_FEATURES]
+    assert state == paper_local + paper_neighbours  # 7 + 2·3 values, no predicted pass, no closest approach
+
+
 def test_a_perturbed_policy_takes_random_actions_at_its_rate():
     from torchrl_atc.keys import ACTION, MASK, SPEED_UP
     from torchrl_atc.modules.reference import ConstantAction, Perturbed

@@ -51,6 +51,11 @@ NEIGHBOUR_FEATURES = (
 """Per observed neighbour (the N nearest within the neighbourhood radius; N is a simulator
 setting, ``SimConfig.n_neighbours``): where it is and where it is going relative to the
 ownship, the features a conflict-detection function is built on."""
+PAPER_LOCAL_FEATURES = ("lat_rad", "lon_rad", "speed_mps", "heading_sin", "heading_cos", "distance_to_go_m",
+                        "lateness_s")
+PAPER_NEIGHBOUR_FEATURES = ("distance_m", "range_rate_mps", "altitude_diff_m")
+"""The paper's state (Ghosh et al. 2020): the subsets of the two above that it observes, for
+the ablations that measure what the others add."""
 GRIDS = ("coarse", "fine")
 """The geohash grids of aircraft counts around each aircraft, each GRID_SIDE × GRID_SIDE."""
 GRID_SIDE = 3

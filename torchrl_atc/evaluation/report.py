@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from torchrl_atc.keys import ACTIONS
+from torchrl_atc.sim.prediction import MISS_CAP_M
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.methods import PPO_METHODS
 
@@ -62,7 +63,7 @@ def markdown(results: dict, paper: dict | None = None) -> str:
                   for m, row in rows.items() if "arbitration_by_situation" in row}
     if arbitrated:
         lines += ["", "Where the ensemble uses which sub-policy: *threatened* aircraft-steps have a closest pass under "
-                  "50 km predicted along the flight plans, the others are *clear*.", "",
+                  f"{MISS_CAP_M / 1000:.0f} km predicted along the flight plans, the others are *clear*.", "",
                   "| fuel | method | situation | share of aircraft-steps | KBSF | deep MARL |", "|---|---|---|---|---|---|"]
         for (preset, method), situations in arbitrated.items():
             for name, row in situations.items():

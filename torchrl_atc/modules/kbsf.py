@@ -25,7 +25,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_atc.keys import ACTION, KEEP, LOCAL, LOCAL_FEATURES, MASK, NEIGHBOURS
+from torchrl_atc.keys import (ACTION, KEEP, LOCAL, LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS,
+                              PAPER_LOCAL_FEATURES, PAPER_NEIGHBOUR_FEATURES)
 
 KBSF_FEATURES = (
     "lateness_s",
@@ -50,11 +51,15 @@ def kbsf_features(local: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor
     return torch.stack((lateness, offset, to_go, miss, when, faster - miss, slower - miss), dim=-1)
 
 
+_PAPER_LOCAL = [LOCAL_FEATURES.index(n) for n in PAPER_LOCAL_FEATURES]
+_PAPER_NEIGHBOUR = [NEIGHBOUR_FEATURES.index(n) for n in PAPER_NEIGHBOUR_FEATURES]
+
+
 def raw_features(local: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
-    """[..., L + N·K] the aircraft's whole local view and its neighbours' features, flattened,
-    in float64: the state the paper's KBSF worked on (for the ablation against
-    :func:`kbsf_features`)."""
-    return torch.cat((local, neighbours.flatten(-2)), dim=-1).to(torch.float64)
+    """[..., 7 + N·3] the state the paper's KBSF worked on, in float64: the aircraft's local
+    view and its neighbours' features as the paper has them (``keys.PAPER_*_FEATURES``),
+    flattened (for the ablation against :func:`kbsf_features`)."""
+    return torch.cat((local[..., _PAPER_LOCAL], neighbours[..., _PAPER_NEIGHBOUR].flatten(-2)), dim=-1).double()
 
 
 FEATURE_SETS = {"compact": kbsf_features, "raw": raw_features}

@@ -20,7 +20,8 @@ from torchrl.modules import ValueOperator
 
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.envs.transforms import deep_observation, masked_observation_norm
-from torchrl_atc.keys import GROUP, LOCAL, LOCAL_FEATURES, N_ACTIONS, NEIGHBOURS, OBSERVATION, REWARD
+from torchrl_atc.keys import (GROUP, LOCAL, LOCAL_FEATURES, N_ACTIONS, NEIGHBOURS, OBSERVATION, PAPER_LOCAL_FEATURES,
+                              PAPER_NEIGHBOUR_FEATURES, REWARD)
 from torchrl_atc.modules.ddmarl import IntruderEncoderNet
 from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, ChooseAction, Proposals, frozen
 from torchrl_atc.modules.kbsf import KBSFPolicy
@@ -176,11 +177,10 @@ def ensemble(kbsf_policy: str | Path, deep_checkpoint: str | Path) -> Method:
 
 PPO_METHODS = ("ppo", "ddmarl", "ensemble")
 """The methods trained by ``recipes/ppo.py``."""
-_PAPER_LOCAL = ("lat_rad", "lon_rad", "speed_mps", "heading_sin", "heading_cos", "distance_to_go_m", "lateness_s")
 FEATURE_SETS = {
     "all": (None, None),
     "straight": (tuple(n for n in LOCAL_FEATURES if not n.startswith("predicted_")), None),
-    "paper": (_PAPER_LOCAL, ("distance_m", "range_rate_mps", "altitude_diff_m")),
+    "paper": (PAPER_LOCAL_FEATURES, PAPER_NEIGHBOUR_FEATURES),
 }
 """Deep MARL's observation (local, neighbour feature names; None for all of them), for the
 ablations that measure what the features add: ``paper`` is the paper's state; ``straight``
