@@ -38,6 +38,7 @@ from torchrl_atc.evaluation.report import table
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions
+from torchrl_atc.cli.errors import exit_code
 
 
 @dataclass(frozen=True)
@@ -160,4 +161,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(exit_code("ablations.py", main, sys.argv[1:]))

@@ -26,6 +26,7 @@ from functools import partial
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.keys import MASK, REWARD
+from torchrl_atc.cli.errors import exit_code
 
 
 @dataclass
@@ -95,4 +96,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(exit_code("collect_ray.py", main, sys.argv[1:]))

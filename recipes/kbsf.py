@@ -34,6 +34,7 @@ from torchrl_atc.modules.kbsf import FEATURE_SETS
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions, width_grid
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
+from torchrl_atc.cli.errors import exit_code
 
 
 @dataclass
@@ -145,4 +146,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    sys.exit(exit_code("kbsf.py", main, sys.argv[1:]))

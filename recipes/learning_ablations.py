@@ -38,6 +38,7 @@ from torchrl_atc.keys import ACTIONS
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.training import methods
 from torchrl_atc.training.checkpoint import RunDir
+from torchrl_atc.cli.errors import exit_code
 
 
 @dataclass(frozen=True)
@@ -179,4 +180,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(exit_code("learning_ablations.py", main, sys.argv[1:]))

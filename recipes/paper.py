@@ -32,6 +32,7 @@ from torchrl_atc.evaluation.registry import TABLE_METHODS
 from torchrl_atc.evaluation.report import markdown, write
 from torchrl_atc.record import RolloutRecorder
 from torchrl_atc.training.methods import PPO_METHODS
+from torchrl_atc.cli.errors import exit_code
 
 PAPER_GAINS = {
     "high": {"local_search": 5.5, "ppo": 3.6, "ensemble": 3.6, "ddmarl": 0.0},
@@ -95,4 +96,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(exit_code("paper.py", main, sys.argv[1:]))

@@ -43,6 +43,7 @@ from torchrl_atc.modules.reference import ScheduledBaseline
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import DayTotals, batch_metrics
+from torchrl_atc.cli.errors import exit_code
 
 
 @dataclass
@@ -211,4 +212,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    sys.exit(exit_code("ppo.py", main, sys.argv[1:]))

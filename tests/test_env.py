@@ -3,6 +3,7 @@
 import pickle
 import subprocess
 import sys
+from pathlib import Path
 import time
 from functools import partial
 
@@ -39,10 +40,10 @@ def spawn_env(synthetic_day):
 
 
 @pytest.fixture
-def server_url(tmp_path):
+def server_url(tmp_path, synthetic_day):
     url = f"ipc://{tmp_path}/sim.sock"
-    proc = subprocess.Popen([sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url],
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url,
+                             "--allow-dir", str(Path(synthetic_day).parent)], stderr=subprocess.DEVNULL)
     yield url
     proc.terminate()
     proc.wait(timeout=10)

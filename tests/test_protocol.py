@@ -192,7 +192,7 @@ def test_header_defects():
     bad[:4] = b"TATD"
     malformed(bytes(bad), r"bad magic b'TATD'")
     malformed(b"\0" * 16, "bad magic")
-    for kind in (0, 8, 14, 16, 0x7F, P.REPLY, P.REPLY | 8, 0xFFFF):
+    for kind in (0, 9, 14, 16, 0x7F, P.REPLY, P.REPLY | 9, 0xFFFF):
         bad = bytearray(frame)
         struct.pack_into("<H", bad, 6, kind)
         malformed(bytes(bad), f"unknown message kind {kind}")
@@ -201,7 +201,7 @@ def test_header_defects():
     malformed(raw_frame(meta_len=100), "truncated inside its meta")
 
 
-@pytest.mark.parametrize("version", [0, 2, 0xFFFF])
+@pytest.mark.parametrize("version", [0, 1, 3, 0xFFFF])
 def test_another_version_raises_version_mismatch(version):
     bad = bytearray(small_frame())
     struct.pack_into("<H", bad, 4, version)

@@ -27,7 +27,7 @@ from torchrl_atc.bridge import protocol as P
 from torchrl_atc.bridge import urls
 from torchrl_atc.bridge.client import ServerUnavailable, SimClient, spawn
 from torchrl_atc.bridge.protocol import Message, VersionMismatch, decode, encode
-from torchrl_atc.bridge.server import handle
+from torchrl_atc.bridge.server import Limits, Server
 from torchrl_atc.keys import KEEP
 from torchrl_atc.sim.session import Session
 MAX_FRAME_MB = 1
@@ -70,10 +70,12 @@ def raw(kind: int, meta: bytes) -> bytes:
 
 
 class Servers:
-    """Starts ``sim serve`` processes and guarantees they are gone at the end of the test."""
+    """Starts ``sim serve`` processes and guarantees they are gone at the end of the test.
 
-    def __init__(self, tmp_path: Path):
-        self.tmp_path = tmp_path
+    They serve the synthetic day's directory and know ``OWNER`` as their owner's token."""
+
+    def __init__(self, tmp_path: Path, allow_dir: str):
+        self.tmp_path, self.allow_dir = tmp_path, allow_dir
         self.procs: list[subprocess.Popen] = []
         self.logs: list[Path] = []
         self.foreign: list[int] = []  # pids of our grandchildren, to kill (not reap) if they linger
@@ -82,8 +84,10 @@ class Servers:
         log = self.tmp_path / f"server{len(self.procs)}.log"
         with open(log, "wb") as err:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, *args],
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err, env=dict(os.environ),
+                [sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, "--allow-dir", self.allow_dir,
+                 *args],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                env=dict(os.environ, TORCHRL_ATC_OWNER_TOKEN=OWNER),
             )
         self.procs.append(proc)
         self.logs.append(log)
@@ -108,9 +112,12 @@ class Servers:
                     pass
 
 
+OWNER = "owner-token-of-the-tests"
+
+
 @pytest.fixture
-def servers(tmp_path):
-    s = Servers(tmp_path)
+def servers(tmp_path, synthetic_day):
+    s = Servers(tmp_path, str(Path(synthetic_day).parent))
     yield s
     s.cleanup()
 
@@ -187,13 +194,13 @@ def test_server_answers_hello_and_its_socket_is_private(servers, req, sock_url):
     assert stat.S_ISSOCK(mode) and stat.S_IMODE(mode) == 0o600
 
 
-def fuzz_frames(rng: np.random.Generator, n_slots: int | None, settings: dict):
+def fuzz_frames(rng: np.random.Generator, n_slots: int | None, settings: dict, sid: str | None = None):
     """(what, frame, pattern) triples that must all be answered with an ERROR.
 
-    ``n_slots`` None: the server is not configured yet (any well-formed STEP, RESET, SEED or
-    LOOKAHEAD is out of order, so bit flips that leave the kind alone must still fail).
-    Else it is configured and reset, and only frames that are wrong in any state are made,
-    plus STEPs and RESETs of the wrong shapes."""
+    ``n_slots`` None: no session is open yet (any well-formed STEP, RESET, SEED or LOOKAHEAD
+    names none, so bit flips that leave the kind alone must still fail). Else session ``sid``
+    is configured and reset, and only frames that are wrong in any state are made, plus
+    STEPs and RESETs of the wrong shapes in that session."""
     action = np.ones((1, n_slots or 5), dtype=np.int8)
     valid = [
         encode(Message(P.STEP, {}, {"action": action})),
@@ -203,17 +210,18 @@ def fuzz_frames(rng: np.random.Generator, n_slots: int | None, settings: dict):
         encode(Message(P.HELLO, {"x": list(range(20))}, {"a": np.arange(12, dtype=np.float64).reshape(3, 4)})),
     ]
     out_of_order = [
-        (encode(Message(P.STEP, {}, {"action": action})), "RESET before STEP"),
+        (encode(Message(P.STEP, {}, {"action": action})), "CONFIGURE first"),
         (encode(Message(P.RESET)), "CONFIGURE first"),
         (encode(Message(P.RESET, {}, {"which": np.ones(1, dtype=bool)})), "CONFIGURE first"),
-        (encode(Message(P.LOOKAHEAD)), "RESET before LOOKAHEAD"),
+        (encode(Message(P.LOOKAHEAD)), "CONFIGURE first"),
         (encode(Message(P.SEED, {"seed": 1})), "CONFIGURE first"),
+        (encode(Message(P.STEP, {"session": "0" * 32}, {"action": action})), "not open on this server"),
     ]
     bad_settings = [
         ({**settings, "bogus": 1}, "unknown session settings"),
         ({**settings, "source": "no-such-source"}, "unknown source"),
-        ({**settings, "batch": -1}, "batch must be at least 1"),
-        ({**settings, "batch": 0}, "batch must be at least 1"),
+        ({**settings, "batch": -1}, "batch must be between 1 and"),
+        ({**settings, "batch": 0}, "batch must be between 1 and"),
         ({**settings, "split": "nope"}, "unknown split"),
         ({**settings, "options": {"warp": 9}}, "unknown simulator options"),
         ({**settings, "scenarios": [10**6]}, "scenarios must be indices"),
@@ -223,28 +231,30 @@ def fuzz_frames(rng: np.random.Generator, n_slots: int | None, settings: dict):
     ]
     header_garbage = [
         (b"", "shorter than the 16-byte header"),
-        (frame_with(valid[0], version=2), r"version 2\b.*speaks 1"),
+        (frame_with(valid[0], version=P.VERSION + 1), rf"version {P.VERSION + 1}\b.*speaks {P.VERSION}"),
         (frame_with(valid[0], version=0), "version 0"),
         (raw(P.SEED, b'{"seed": ' + b"9" * 5000 + b"}"), "not UTF-8 JSON"),
         (raw(P.SEED, b'{"seed": ' + b"[" * 50_000 + b"]" * 50_000 + b"}"), "not UTF-8 JSON"),
         # an error message quoting this must still fit in a frame (3x larger once JSON-escaped)
-        (raw(P.SEED, ('{"seed": "' + "\U0001F600" * 200_000 + '"}').encode()), "seed"),
+        (raw(P.SEED, ('{"seed": "' + "\U0001F600" * 200_000 + '"}').encode()), "CONFIGURE first"),
         (raw(P.CONFIGURE, ('{"settings": {' + ",".join(f'"é{i:06d}": 0' for i in range(60_000)) + "}}").encode()),
          "unknown session settings"),
     ]
     wrong_shapes = []
     if n_slots is not None:
+        own = {"session": sid}
         for shape in [(), (1,), (n_slots,), (1, n_slots + 1), (1, n_slots - 1), (2, n_slots), (1, n_slots, 1), (0, 0)]:
-            wrong_shapes.append((encode(Message(P.STEP, {}, {"action": np.ones(shape, dtype=np.int8)})),
+            wrong_shapes.append((encode(Message(P.STEP, own, {"action": np.ones(shape, dtype=np.int8)})),
                                  f"action must have shape .*got {shape}".replace("(", r"\(").replace(")", r"\)")))
         wrong_shapes += [
-            (encode(Message(P.STEP)), "needs an 'action' array"),
-            (encode(Message(P.STEP, {}, {"actions": action})), "needs an 'action' array"),
-            (encode(Message(P.STEP, {}, {"action": np.full_like(action, 3)})), "actions must be 0"),
-            (encode(Message(P.STEP, {}, {"action": np.full_like(action, -1)})), "actions must be 0"),
-            (encode(Message(P.RESET, {}, {"which": np.ones(3, dtype=bool)})), "'which' must have 1 entries"),
-            (encode(Message(P.SEED, {"seed": "abc"})), "must be int"),
-            (encode(Message(P.SEED)), "needs a 'seed' field"),
+            (encode(Message(P.STEP, own)), "needs an 'action' array"),
+            (encode(Message(P.STEP, own, {"actions": action})), "needs an 'action' array"),
+            (encode(Message(P.STEP, own, {"action": np.full_like(action, 3)})), "actions must be 0"),
+            (encode(Message(P.STEP, own, {"action": np.full_like(action, -1)})), "actions must be 0"),
+            (encode(Message(P.RESET, own, {"which": np.ones(3, dtype=bool)})), "'which' must have 1 entries"),
+            (encode(Message(P.SEED, own | {"seed": "abc"})), "seed must be a whole number"),
+            (encode(Message(P.SEED, own | {"seed": 1.5})), "seed must be a whole number"),
+            (encode(Message(P.SEED, own)), "needs a 'seed' field"),
         ]
 
     def truncated():
@@ -331,19 +341,19 @@ def test_fuzzed_frames_all_get_errors_and_the_server_lives_on(servers, req, sock
     # configured and reset through the same raw socket, then wrong shapes among more garbage
     layout = exchange(sock, encode(Message(P.CONFIGURE, {"settings": settings})), servers, "CONFIGURE")
     assert layout.kind == P.CONFIGURE | P.REPLY, layout.meta
-    n_slots = layout.meta["slots"]
-    reset = exchange(sock, encode(Message(P.RESET)), servers, "RESET")
+    n_slots, own = layout.meta["slots"], {"session": layout.meta["session"]}
+    reset = exchange(sock, encode(Message(P.RESET, own)), servers, "RESET")
     assert reset.kind == P.RESET | P.REPLY and reset.arrays["mask"].shape == (1, n_slots)
-    keep = encode(Message(P.STEP, {}, {"action": np.full((1, n_slots), KEEP, np.int8)}))
+    keep = encode(Message(P.STEP, own, {"action": np.full((1, n_slots), KEEP, np.int8)}))
     for _ in range(100):  # until aircraft are in the sky, so that actions out of range are checked
         if reset.arrays["mask"].any():
             break
         reset = exchange(sock, keep, servers, "STEP")
         assert reset.kind == P.STEP | P.REPLY, reset.meta
     assert reset.arrays["mask"].any()
-    send_all(fuzz_frames(rng, n_slots, settings), 100)
+    send_all(fuzz_frames(rng, n_slots, settings, own["session"]), 100)
     # the session survived all that: a good STEP still goes through on the raw socket
-    good = exchange(sock, encode(Message(P.STEP, {}, {"action": np.full((1, n_slots), KEEP, np.int8)})), servers)
+    good = exchange(sock, encode(Message(P.STEP, own, {"action": np.full((1, n_slots), KEEP, np.int8)})), servers)
     assert good.kind == P.STEP | P.REPLY and good.arrays["reward"].shape == (1, n_slots)
     elapsed = time.perf_counter() - start
     assert proc.poll() is None, servers.log()
@@ -381,7 +391,7 @@ def test_frames_over_twice_the_limit_are_dropped_by_the_socket_not_the_server(se
 
 
 def test_handle_in_process_answers_malformed_frames_with_errors():
-    session = Session()
+    server = Server(Limits(max_frame_bytes=LIMIT), owner=OWNER)
     seed = encode(Message(P.SEED, {"seed": 1}))
     cases = [
         (b"", "shorter"),
@@ -389,29 +399,33 @@ def test_handle_in_process_answers_malformed_frames_with_errors():
         (b"XXXX" + b"\0" * 12, "bad magic"),
         (seed[:-1], "truncated|not UTF-8 JSON"),
         (seed + b"\0", "stray bytes"),
-        (frame_with(seed, version=2), "version 2"),
+        (frame_with(seed, version=P.VERSION + 1), f"version {P.VERSION + 1}"),
         (frame_with(seed, kind=99), "unknown message kind 99"),
         (encode(Message(P.STEP | P.REPLY)), "not a STEP reply"),
         (P.error("x"), "does not take ERROR"),
         (seed, "CONFIGURE first"),
-        (encode(Message(P.STEP, {}, {"action": np.zeros((1, 3), np.int8)})), "RESET before STEP"),
-        (encode(Message(P.CONFIGURE, {"settings": {"batch": -1}})), "batch must be at least 1"),
+        (encode(Message(P.STEP, {"session": "abc"}, {"action": np.zeros((1, 3), np.int8)})), "not open"),
+        (encode(Message(P.STEP, {"session": ["abc"]})), "session ids are short strings"),
+        (encode(Message(P.CONFIGURE, {"settings": {"batch": -1}})), "batch must be between 1 and"),
         (encode(Message(P.CONFIGURE, {"settings": {"slots": 0}})), "slots must be a whole number"),
         (encode(Message(P.CONFIGURE, {"settings": {"slots": 2.5}})), "slots must be a whole number"),
+        (encode(Message(P.CONFIGURE, {"settings": [1]})), "must be a JSON object"),
+        (encode(Message(P.SHUTDOWN)), "SHUTDOWN needs the token"),
+        (encode(Message(P.SHUTDOWN, {"owner": "guess"})), "SHUTDOWN needs the token"),
         (raw(P.SEED, b'{"seed": ' + b"[" * 100_000 + b"]" * 100_000 + b"}"), "JSON"),
-        (raw(P.SEED, ('{"seed": "' + "\U0001F600" * 200_000 + '"}').encode()), "must be int"),
+        (raw(P.SEED, ('{"seed": "' + "\U0001F600" * 200_000 + '"}').encode()), "CONFIGURE first"),
     ]
     for frame, pattern in cases:
-        reply, stop = handle(session, frame, LIMIT)
+        reply, stop = server.handle(frame)
         assert stop is False
         check_error(decode(reply), repr(frame[:20]), pattern)
         assert len(reply) < P.MAX_META_BYTES
-    reply, stop = handle(session, encode(Message(P.HELLO)), 10)  # over this call's limit
+    reply, stop = Server(Limits(max_frame_bytes=10)).handle(encode(Message(P.HELLO)))  # over this server's limit
     assert not stop
     check_error(decode(reply), "HELLO over the limit", "exceeds the limit of 10")
-    reply, stop = handle(session, encode(Message(P.HELLO)))
+    reply, stop = server.handle(encode(Message(P.HELLO)))
     assert decode(reply).kind == P.HELLO | P.REPLY and not stop
-    reply, stop = handle(session, encode(Message(P.SHUTDOWN)))
+    reply, stop = server.handle(encode(Message(P.SHUTDOWN, {"owner": OWNER})))
     assert decode(reply).kind == P.SHUTDOWN | P.REPLY and stop
 
 
@@ -430,19 +444,19 @@ def test_actions_that_are_not_whole_numbers_are_refused_not_truncated(settings):
 
 
 # ------------------------------------------------------------ ending servers
-def test_dead_server_raises_server_unavailable_with_its_exit_code(clients, settings):
-    client = spawn(timeout_s=30.0)
+def test_dead_server_raises_server_unavailable_with_its_exit_code_at_once(clients, settings):
+    """The client's timeout is long; it learns of the death from the child process, not the socket."""
+    client = spawn(timeout_s=60.0)
     clients.append(client)
     layout = client.configure(settings)
     client.reset()
     assert client.server["pid"] == client.process.pid
-    client.set_timeout(2.0)
     os.kill(client.process.pid, signal.SIGKILL)
     start = time.monotonic()
     with pytest.raises(ServerUnavailable) as info:
         client.step(np.full((1, layout["slots"]), KEEP, dtype=np.int8))
     took = time.monotonic() - start
-    assert took < 2.0 + 4.0, f"ServerUnavailable after {took:.1f} s"
+    assert took < 1.0, f"ServerUnavailable after {took:.1f} s"
     message = str(info.value)
     assert "exited with code -9" in message and str(client.process.pid) in message, message
     with pytest.raises(ServerUnavailable):  # and again, not a hang, on the next request
@@ -476,8 +490,8 @@ def test_spawned_server_dies_with_its_parent(servers, tmp_path):
         parent.kill()
         parent.wait(timeout=10)
         assert wait_until(lambda: exited(pid), 5.0), f"server {pid} outlived its parent by 5 s"
-        # it stopped cleanly (SIGTERM from PR_SET_PDEATHSIG), removing its socket file
-        assert wait_until(lambda: not Path(urls.ipc_path(url)).exists(), 2.0)
+        # it stopped cleanly, removing its socket file and the private directory the dead parent could not
+        assert wait_until(lambda: not sock_dir.exists(), 2.0), list(sock_dir.iterdir())
     finally:
         parent.stdout.close()
         if sock_dir.name.startswith("torchrl-atc-") and sock_dir.parent == Path(tempfile.gettempdir()):
@@ -496,9 +510,12 @@ def test_signal_stops_a_standalone_server_cleanly(servers, req, sock_url, sig):
     assert not path.exists(), "the server left its socket file behind"
 
 
-def test_shutdown_request_stops_the_server(servers, req, sock_url):
+def test_shutdown_request_stops_the_server_only_with_the_owners_token(servers, req, sock_url):
     proc, sock, _ = start_and_hello(servers, req, sock_url)
-    assert exchange(sock, encode(Message(P.SHUTDOWN)), servers).kind == P.SHUTDOWN | P.REPLY
+    for meta in ({}, {"owner": "guess"}, {"owner": OWNER[:-1]}, {"owner": 1}):
+        check_error(exchange(sock, encode(Message(P.SHUTDOWN, meta)), servers), f"SHUTDOWN {meta}", "PermissionError")
+    assert proc.poll() is None
+    assert exchange(sock, encode(Message(P.SHUTDOWN, {"owner": OWNER})), servers).kind == P.SHUTDOWN | P.REPLY
     assert proc.wait(timeout=5) == 0
     assert not Path(urls.ipc_path(sock_url)).exists()
 
@@ -524,17 +541,18 @@ def test_closing_a_client_keeps_the_directory_of_an_explicit_ipc_address(clients
 # ------------------------------------------------------------ versions
 def test_server_answers_another_version_with_an_error_naming_both(servers, req, sock_url):
     proc, sock, _ = start_and_hello(servers, req, sock_url)
-    for frame in (frame_with(encode(Message(P.HELLO)), version=2),
-                  frame_with(encode(Message(P.STEP, {}, {"action": np.zeros((1, 2), np.int8)})), version=2)):
+    other = P.VERSION + 1
+    for frame in (frame_with(encode(Message(P.HELLO)), version=other),
+                  frame_with(encode(Message(P.STEP, {}, {"action": np.zeros((1, 2), np.int8)})), version=other)):
         reply = exchange(sock, frame, servers)
-        check_error(reply, "version 2", r"VersionMismatch: .*version 2\b.*speaks 1\b")
+        check_error(reply, f"version {other}", rf"VersionMismatch: .*version {other}\b.*speaks {P.VERSION}\b")
     assert exchange(sock, encode(Message(P.HELLO)), servers).kind == P.HELLO | P.REPLY
     assert proc.poll() is None
 
 
 def test_client_refuses_a_reply_of_another_version(sock_url):
-    reply = frame_with(encode(Message(P.HELLO | P.REPLY, {"protocol": 2, "pid": 1})), version=2)
-    with pytest.raises(VersionMismatch, match=r"version 2\b.*speaks 1\b"):
+    reply = frame_with(encode(Message(P.HELLO | P.REPLY, {"protocol": 2, "pid": 1})), version=P.VERSION + 1)
+    with pytest.raises(VersionMismatch, match=rf"version {P.VERSION + 1}\b.*speaks {P.VERSION}\b"):
         decode(bytearray(reply))
     # a fake server of version 2, on a real socket
     served = []
@@ -550,7 +568,7 @@ def test_client_refuses_a_reply_of_another_version(sock_url):
 
         thread = threading.Thread(target=serve_one, daemon=True)
         thread.start()
-        with pytest.raises(VersionMismatch, match="version 2"):
+        with pytest.raises(VersionMismatch, match=f"version {P.VERSION + 1}"):
             SimClient(sock_url, timeout_s=10.0)
         thread.join(timeout=10)
     assert not thread.is_alive()

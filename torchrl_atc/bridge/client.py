@@ -2,9 +2,11 @@
 
 :class:`SimClient` has the same methods as :class:`~torchrl_atc.sim.session.Session`
 (``configure``, ``seed``, ``reset``, ``step``, ``lookahead``), so an environment does not
-care which one it holds. Every request waits at most ``timeout_s``; a server that died or
-stopped answering raises :class:`ServerUnavailable` (with the child's exit code when we
-spawned it), never a hang.
+care which one it holds; it opens its own session on the server at ``configure`` and closes
+it on :meth:`~SimClient.close`. Errors of the server are raised as the same built-in type
+(:func:`~torchrl_atc.bridge.protocol.remote_error`). Every request waits at most
+``timeout_s``; a server that stopped answering raises :class:`ServerUnavailable`, and a
+spawned server that died does so at once (a watcher thread sees the child exit), never a hang.
 """
 
 from __future__ import annotations
@@ -13,12 +15,14 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pynng
 
+from torchrl_atc.bridge import auth
 from torchrl_atc.bridge import protocol as P
 from torchrl_atc.bridge.urls import ipc_path, listen_url
 
@@ -28,24 +32,32 @@ class ServerUnavailable(RuntimeError):
 
 
 class SimClient:
-    """A REQ socket to one simulator server.
+    """A REQ socket to one simulator server, and this client's session on it.
 
     Args:
         url: the server's address.
         timeout_s: how long one request may take (a whole-day RESET of many scenarios
             included).
-        process: the server's process when this client spawned it (its exit code then goes
-            into errors, and :meth:`close` stops it).
+        process: the server's process when this client spawned it (its exit ends any
+            waiting request at once, its exit code goes into errors, and :meth:`close`
+            stops it).
         connect_timeout_s: how long the first exchange may wait for the server to come up.
+        secret: the server's shared secret (default: :func:`~torchrl_atc.bridge.auth.load_secret`).
+        owner: the token that lets :meth:`close` SHUTDOWN a server this client started.
     """
 
     def __init__(self, url: str, *, timeout_s: float = 60.0, process: subprocess.Popen | None = None,
-                 connect_timeout_s: float | None = None):
-        self.url, self.process = url, process
+                 connect_timeout_s: float | None = None, secret: str | None = None, owner: str | None = None):
+        self.url, self.process, self.owner = url, process, owner
+        self.secret = secret if secret is not None else auth.load_secret()
+        self.session: str | None = None
         self._private_dir: Path | None = None  # the directory spawn() made for the socket, removed on close
         self.timings = {"requests": 0, "encode_s": 0.0, "socket_s": 0.0, "decode_s": 0.0, "server_s": 0.0}
         # no automatic resend: a slow STEP must not be applied twice
         self._sock = pynng.Req0(resend_time=-1, recv_max_size=2 * P.MAX_FRAME_BYTES)
+        self._closed = False
+        if process is not None:
+            threading.Thread(target=self._watch, daemon=True, name=f"watch server {process.pid}").start()
         self._sock.dial(url, block=False)
         self.set_timeout(connect_timeout_s or timeout_s)
         self.server = self.request(P.HELLO).meta
@@ -58,10 +70,14 @@ class SimClient:
 
     # --------------------------------------------------------- session methods
     def configure(self, settings: dict) -> dict:
-        return self.request(P.CONFIGURE, {"settings": settings}).meta
+        """Open this client's session (or reconfigure it) and return its layout."""
+        meta = {"settings": settings} | ({"session": self.session} if self.session else {})
+        layout = self.request(P.CONFIGURE, meta).meta
+        self.session = layout["session"]
+        return layout
 
     def seed(self, seed: int) -> None:
-        self.request(P.SEED, {"seed": int(seed)})
+        self.request(P.SEED, {"seed": seed})
 
     def reset(self, which: np.ndarray | None = None) -> dict:
         arrays = {} if which is None else {"which": np.asarray(which, dtype=bool)}
@@ -77,17 +93,23 @@ class SimClient:
     def request(self, kind: int, meta: dict | None = None, arrays: dict | None = None) -> P.Message:
         """Send one request and return its reply; errors of the server are raised here.
 
+        The request carries the shared secret and, for a session's request, the session id.
         :attr:`timings` adds up where the time goes: encoding, the socket round trip
         (which includes the server's work, ``server_s``) and decoding."""
+        meta = dict(meta or {})
+        if self.secret is not None:
+            meta["secret"] = self.secret
+        if kind in P.SESSION_KINDS and self.session is not None:
+            meta["session"] = self.session
         t0 = time.perf_counter()
-        frame = P.encode(P.Message(kind, meta or {}, arrays or {}))
+        frame = P.encode(P.Message(kind, meta, arrays or {}))
         t1 = time.perf_counter()
         try:
             self._sock.send(frame)
             frame = self._sock.recv()
         except pynng.Timeout:
             raise ServerUnavailable(self._why_silent()) from None
-        except pynng.NNGException as exc:  # the peer went away: reset, refused, closed...
+        except pynng.NNGException as exc:  # the peer went away, or the watcher closed us: reset, closed...
             raise ServerUnavailable(f"{self._why_silent(waited=False)} ({exc})") from None
         t2 = time.perf_counter()
         reply = P.decode(bytearray(frame))  # a writable copy: arrays go on into torch
@@ -98,10 +120,17 @@ class SimClient:
         t["decode_s"] += time.perf_counter() - t2
         t["server_s"] += reply.meta.get("handle_s", 0.0)
         if reply.kind == P.ERROR:
-            raise P.RemoteError(f"simulator server at {self.url}: {reply.meta.get('message', '?')}")
+            raise P.remote_error(reply.meta, f"simulator server at {self.url}: ")
         if reply.kind != kind | P.REPLY:
             raise P.ProtocolError(f"expected a {P.KIND_NAMES[kind]} reply, got a {reply.name}")
         return reply
+
+    def _watch(self) -> None:
+        """Wait for the spawned server to exit; if it dies while we use it, close the socket so
+        that a request waiting for its reply fails now instead of after ``timeout_s``."""
+        self.process.wait()
+        if not self._closed:
+            self._sock.close()
 
     def _why_silent(self, waited: bool = True) -> str:
         waited = (
@@ -119,31 +148,57 @@ class SimClient:
         return waited
 
     def close(self) -> None:
-        """Close the socket; stop and reap the server if this client spawned it."""
+        """End the session; stop and reap the server if this client spawned it."""
+        if self._closed:
+            return
+        self._closed = True
+        quick = (ServerUnavailable, P.ProtocolError, P.RemoteError)
         if self.process is not None and self.process.poll() is None:
             try:
                 self.set_timeout(2.0)
-                self.request(P.SHUTDOWN)
-            except (ServerUnavailable, P.ProtocolError, P.RemoteError):
+                self.request(P.SHUTDOWN, {"owner": self.owner})
+            except quick:
                 pass
             try:
                 self.process.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait()
+        elif self.process is None and self.session is not None:
+            try:
+                self.set_timeout(2.0)
+                self.request(P.CLOSE)
+            except quick:
+                pass
+        self.session = None
         self._sock.close()
         if self._private_dir is not None:
             shutil.rmtree(self._private_dir, ignore_errors=True)
 
 
 def spawn(url: str | None = None, *, timeout_s: float = 60.0, startup_timeout_s: float = 120.0) -> SimClient:
-    """Start a server as a child process (dies with this process) and connect to it."""
+    """Start a server as a child process and connect to it.
+
+    The child exits when this process does (it watches its parent), is stopped by
+    :meth:`SimClient.close` with an owner token only this client knows, and, at its default
+    private ipc address, serves any file of this user and removes its private directory on
+    every exit. Over tcp it gets this process's shared secret, or a fresh one."""
     private = url is None
     url = listen_url(url)
-    cmd = [sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, "--parent-pid", str(os.getpid())]
-    process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    owner = auth.new_token()
+    env = dict(os.environ, **{auth.OWNER_ENV: owner})
+    secret = auth.load_secret()
+    if url.startswith("tcp://") and secret is None:
+        secret = env[auth.SECRET_ENV] = auth.new_token()
+    cmd = [sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, "--parent-pid", str(os.getpid()),
+           "--quiet"]
+    if private:
+        cmd += ["--allow-any-path", "--idle-timeout-s", "0", "--max-sessions", "1",
+                "--private-dir", str(Path(ipc_path(url)).parent)]
+    process = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, env=env)
     try:
-        client = SimClient(url, timeout_s=timeout_s, process=process, connect_timeout_s=startup_timeout_s)
+        client = SimClient(url, timeout_s=timeout_s, process=process, connect_timeout_s=startup_timeout_s,
+                           secret=secret, owner=owner)
     except ServerUnavailable as exc:
         process.kill()
         process.wait()

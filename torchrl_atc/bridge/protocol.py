@@ -1,4 +1,4 @@
-"""The wire format between the simulator server and its clients (version 1). Never pickle.
+"""The wire format between the simulator server and its clients (version 2). Never pickle.
 
 A frame is one NNG message::
 
@@ -14,14 +14,23 @@ which the server answers with an ``ERROR`` frame and then goes on serving.
 
 Requests and their replies (a reply has the request's kind | ``REPLY``):
 
-    HELLO      -> server name and version (a client's first message)
-    CONFIGURE  meta: source, split, scenarios, batch, reward, seed, options -> day and layout
+    HELLO      -> server name, version, limits and open sessions (a client's first message)
+    CONFIGURE  meta: settings (source, split, scenarios, batch, reward, seed, options...)
+               -> day, layout and "session", the id of a new session; with meta "session"
+               it reconfigures that one
     SEED       meta: seed -> the order in which scenarios are drawn restarts from it
     RESET      arrays: which [B] bool (optional) -> the observation of the whole batch
     STEP       arrays: action [B, S] int8 -> the transition and the next observation
     LOOKAHEAD  -> global next-step reward of each slot's three actions [B, S, 3]
-    SHUTDOWN   -> the server replies, then exits
-    ERROR      meta: message (a reply only)
+    CLOSE      -> the session ends
+    SHUTDOWN   meta: owner (the token of whoever started the server) -> replies, then exits
+    ERROR      meta: message, type and bases (the exception's class and its built-in
+               bases, so a client raises the same kind of error), state (a reply only)
+
+SEED, RESET, STEP, LOOKAHEAD and CLOSE carry the CONFIGURE reply's ``session`` in their
+meta: each client has its own session, and a session id is only known to its client. A
+server that has a shared secret (always, over tcp) takes no request whose meta lacks
+``secret``.
 """
 
 from __future__ import annotations
@@ -34,13 +43,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MAGIC = b"TATC"
-VERSION = 1
-HELLO, CONFIGURE, SEED, RESET, STEP, LOOKAHEAD, SHUTDOWN, ERROR = 1, 2, 3, 4, 5, 6, 7, 15
+VERSION = 2
+HELLO, CONFIGURE, SEED, RESET, STEP, LOOKAHEAD, SHUTDOWN, CLOSE, ERROR = 1, 2, 3, 4, 5, 6, 7, 8, 15
 REPLY = 0x80
 KIND_NAMES = {
     HELLO: "HELLO", CONFIGURE: "CONFIGURE", SEED: "SEED", RESET: "RESET", STEP: "STEP",
-    LOOKAHEAD: "LOOKAHEAD", SHUTDOWN: "SHUTDOWN", ERROR: "ERROR",
+    LOOKAHEAD: "LOOKAHEAD", SHUTDOWN: "SHUTDOWN", CLOSE: "CLOSE", ERROR: "ERROR",
 }
+SESSION_KINDS = frozenset({SEED, RESET, STEP, LOOKAHEAD, CLOSE})
+"""Requests that act on one session and name it."""
 
 MAX_FRAME_BYTES = 256 * 2**20
 MAX_META_BYTES = 2**20
@@ -61,8 +72,37 @@ class VersionMismatch(ProtocolError):
     """The peer speaks another protocol version."""
 
 
-class RemoteError(RuntimeError):
-    """The server answered a request with an ERROR frame."""
+class RemoteError(Exception):
+    """The server answered a request with an ERROR frame.
+
+    What a client raises is a subclass that also derives from the server's exception's
+    built-in base (:func:`remote_error`): a ``ValueError`` on the server is a ``ValueError``
+    here too, so code that catches it in-process catches it across the bridge."""
+
+    remote_type: str = "Exception"
+
+
+_BUILTIN_ERRORS = {cls.__name__: cls for cls in (
+    ValueError, TypeError, KeyError, IndexError, LookupError, PermissionError, FileNotFoundError, OSError,
+    MemoryError, NotImplementedError, RuntimeError)}
+_REMOTE_CLASSES: dict[type, type] = {}
+
+
+def builtin_bases(exc: BaseException) -> list[str]:
+    """The names of the built-in exception classes ``exc`` is an instance of, most specific first."""
+    return [cls.__name__ for cls in type(exc).__mro__ if _BUILTIN_ERRORS.get(cls.__name__) is cls]
+
+
+def remote_error(meta: dict, prefix: str = "") -> RemoteError:
+    """The exception a client raises for an ERROR frame's ``meta``: a :class:`RemoteError` that is
+    also the first built-in class named in its ``bases`` (``RuntimeError`` when none is known)."""
+    base = next((_BUILTIN_ERRORS[name] for name in meta.get("bases", ()) if name in _BUILTIN_ERRORS), RuntimeError)
+    cls = _REMOTE_CLASSES.get(base)
+    if cls is None:
+        cls = _REMOTE_CLASSES[base] = type(f"Remote{base.__name__}", (RemoteError, base), {"__module__": __name__})
+    exc = cls(prefix + str(meta.get("message", "?")))
+    exc.remote_type = str(meta.get("type", base.__name__))
+    return exc
 
 
 @dataclass
@@ -173,9 +213,15 @@ def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYT
 MAX_ERROR_CHARS = 10_000
 
 
-def error(message: str) -> bytes:
-    """An ERROR frame carrying ``message``, cut to :data:`MAX_ERROR_CHARS` characters (a message
-    that quotes a peer's input must not make the frame exceed the meta limit)."""
+def error(message: str, exc: BaseException | None = None, state: str | None = None) -> bytes:
+    """An ERROR frame carrying ``message`` (cut to :data:`MAX_ERROR_CHARS` characters: a message
+    that quotes a peer's input must not make the frame exceed the meta limit), the class of
+    ``exc`` and its built-in bases, and the ``state`` the request left its session in."""
     if len(message) > MAX_ERROR_CHARS:
         message = message[:MAX_ERROR_CHARS] + f"... ({len(message) - MAX_ERROR_CHARS} more characters)"
-    return encode(Message(ERROR, {"message": message}))
+    meta = {"message": message}
+    if exc is not None:
+        meta |= {"type": type(exc).__name__, "bases": builtin_bases(exc)}
+    if state is not None:
+        meta["state"] = state
+    return encode(Message(ERROR, meta))

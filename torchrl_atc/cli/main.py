@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from torchrl_atc.cli import bench, data_cmd, demo, evaluate_cmd, logs_cmd, sim_cmd
-from torchrl_atc.data.errors import DataFormatError
+from torchrl_atc.cli.errors import exit_code
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,11 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except (DataFormatError, FileNotFoundError, ValueError) as exc:
-        print(f"torchrl-atc: error: {exc}", file=sys.stderr)
-        return 2
+    return exit_code("torchrl-atc", args.func, args)
 
 
 if __name__ == "__main__":

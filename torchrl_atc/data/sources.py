@@ -51,6 +51,11 @@ def load_source(spec: str, data_dir: str | Path | None = None, **opts) -> Flight
     return _load(kind, str(path.resolve()), stat.st_mtime_ns, stat.st_size, tuple(sorted(opts.items())))
 
 
+def source_file(spec: str, data_dir: str | Path | None = None) -> Path:
+    """The file a source spec names (not opened: it may not exist); raises ValueError for a bad spec."""
+    return _resolve(spec, data_dir, {})[1]
+
+
 def default_source(data_dir: str | Path | None = None) -> str:
     """``elsa`` when the ELSA M1 file is in the data directory, else ``so6:italy``."""
     return "elsa" if (resolve_data_dir(data_dir) / ELSA_M1).is_file() else "so6:italy"

@@ -9,10 +9,51 @@ marked ``Choice:`` below with the reason.
 
 from __future__ import annotations
 
+import math
+import numbers
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 
+import numpy as np
+
 from torchrl_atc.geodesy import FEET_M
+
+
+def check_fields(obj, ranges: Mapping[str, tuple[float, float]]) -> None:
+    """Check every scalar field of the dataclass ``obj`` against its annotation and ``ranges``.
+
+    ``float`` fields take finite real numbers, ``int`` fields whole numbers, ``bool`` fields
+    only booleans (JSON's ``"no"`` or ``1`` is not a boolean), ``str`` fields strings; a field
+    named in ``ranges`` must lie in its closed interval. Other fields (nested dataclasses,
+    containers) are left to their own checks. This is the one gate between a client's
+    numbers and the simulator: a NaN separation would silently count no conflicts at all.
+
+    Raises:
+        ValueError: naming the class, the field, what it must be and what it got.
+    """
+    hints = typing.get_type_hints(type(obj))
+    for f in fields(obj):
+        value, kind = getattr(obj, f.name), hints[f.name]
+        is_bool = isinstance(value, (bool, np.bool_))
+        if kind is bool:
+            ok, what = is_bool, "true or false"
+        elif kind is int:
+            ok, what = isinstance(value, numbers.Integral) and not is_bool, "a whole number"
+        elif kind is float:
+            ok = isinstance(value, numbers.Real) and not is_bool and math.isfinite(value)
+            what = "a finite number"
+        elif kind is str:
+            ok, what = isinstance(value, str), "a string"
+        else:
+            continue
+        name = f"{type(obj).__name__}.{f.name}"
+        if not ok:
+            raise ValueError(f"{name} must be {what}, got {value!r}")
+        if f.name in ranges:
+            lo, hi = ranges[f.name]
+            if not lo <= value <= hi:
+                raise ValueError(f"{name} must be between {lo:g} and {hi:g}, got {value!r}")
 
 @dataclass(frozen=True)
 class RewardWeights:
@@ -48,6 +89,7 @@ class RewardWeights:
     then dominate the "high" preset."""
 
     def __post_init__(self):
+        check_fields(self, {})
         if self.fuel_centre not in ("schedule", "mean"):
             raise ValueError(f"fuel_centre must be 'schedule' or 'mean', not {self.fuel_centre!r}")
 
@@ -121,6 +163,13 @@ class SimConfig:
 
     reward: RewardWeights = field(default_factory=RewardWeights)
 
+    def __post_init__(self):
+        check_fields(self, SIM_RANGES)
+        if not isinstance(self.reward, RewardWeights):
+            raise ValueError(f"SimConfig.reward must be RewardWeights, got {type(self.reward).__name__}")
+        if self.substeps > MAX_SUBSTEPS:
+            raise ValueError(f"step_s / substep_s = {self.substeps} sub-steps per step, more than {MAX_SUBSTEPS}")
+
     @property
     def substeps(self) -> int:
         n = round(self.step_s / self.substep_s)
@@ -142,3 +191,28 @@ class SimConfig:
             return replace(self, reward=REWARD_PRESETS[reward])
         except (KeyError, TypeError):
             raise ValueError(f"unknown reward preset {reward!r}; choose from {sorted(REWARD_PRESETS)}") from None
+
+
+MAX_SUBSTEPS = 240
+"""Conflict-check sub-steps per decision step: 1 s sub-steps of a 4-min step. Every sub-step
+holds [aircraft, sub-steps] trajectory arrays, so this bounds the simulator's memory."""
+
+SIM_RANGES: dict[str, tuple[float, float]] = {
+    # Bounds that every meaningful setting lies well inside; they keep a client's request from
+    # making the simulator divide by zero, allocate without bound or silently test nothing.
+    "step_s": (1.0, 3600.0),
+    "max_steps": (1, 100_000),
+    "substep_s": (1.0, 3600.0),
+    "speed_step_mps": (0.0, 100.0),
+    "max_speed_offset_mps": (0.0, 200.0),
+    "separation_m": (1.0, 1_000_000.0),
+    "vertical_separation_m": (1.0, 100_000.0),
+    "congestion_radius_m": (1.0, 20_000_000.0),
+    "congestion_threshold": (0, 1_000_000),
+    "neighbourhood_radius_m": (1.0, 20_000_000.0),
+    "n_neighbours": (1, 64),
+    "prediction_steps": (0, 30),
+    "prediction_samples_per_step": (1, 60),
+    "geohash_coarse": (1, 8),
+    "geohash_fine": (1, 8),
+}

@@ -178,6 +178,23 @@ class Simulator:
         new._ended = (self._ended[0][rows].copy(), self._ended[1][rows].copy())
         return new
 
+    _WRITTEN_IN_PLACE = ("dist_m", "seg", "status", "_steps")
+    """The state arrays :meth:`step` writes into; it replaces the others (and the scalars)."""
+
+    def snapshot(self, every_array: bool = False) -> dict:
+        """The episode state as it is now; :meth:`restore` puts it back (a session undoes a
+        request that failed after the simulator moved). Enough for undoing a :meth:`step`, a
+        copy of four [B·F] arrays; ``every_array`` copies all, for undoing a partial reset."""
+        state = dict(vars(self))
+        for name, value in state.items():
+            if isinstance(value, np.ndarray) and (every_array or name in self._WRITTEN_IN_PLACE):
+                state[name] = value.copy()
+        return state
+
+    def restore(self, state: dict) -> None:
+        """Return to a :meth:`snapshot` (taken since the last reset)."""
+        self.__dict__.update(state)
+
     def kinematics(self) -> tuple[np.ndarray, Kinematic]:
         """(ids, where they are and how they move) of the aircraft airborne now."""
         ids = self.active_ids

@@ -24,6 +24,13 @@ class SlotMap:
         self.slot_of = np.full(n_scenarios * n_flights, -1, dtype=np.int64)  # by global id
         self.owner = np.full((n_scenarios, n_slots), -1, dtype=np.int64)  # global id or -1
 
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of who sits where, for :meth:`restore`."""
+        return self.slot_of.copy(), self.owner.copy()
+
+    def restore(self, state: tuple[np.ndarray, np.ndarray]) -> None:
+        self.slot_of, self.owner = state
+
     def release_scenarios(self, scenarios: np.ndarray) -> None:
         """Empty every slot of these scenarios (they are being reset)."""
         held = self.owner[scenarios]
