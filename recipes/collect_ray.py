@@ -5,9 +5,13 @@ runs in its own ``torchrl-atc sim serve`` process. Here the servers are started 
 machine on loopback ports and Ray starts a local cluster; across machines, start the
 servers on the simulation hosts yourself and pass their addresses:
 
-    # on each simulation host (no authentication: keep it inside a trusted network)
+    # one secret for the whole set-up, in a file only you can read, on every host
+    python -c 'import secrets; print(secrets.token_hex(16))' > ~/.torchrl-atc-secret; chmod 600 ~/.torchrl-atc-secret
+    export TORCHRL_ATC_SECRET_FILE=~/.torchrl-atc-secret
+    # on each simulation host (tcp is not encrypted: keep it inside a trusted network)
     torchrl-atc sim serve --listen tcp://0.0.0.0:5555
     # on the learner, with `ray start --head` / `ray start --address=...` done beforehand
+    # (with the variable exported, so the Ray workers have it too)
     python recipes/collect_ray.py --servers tcp://sim-a:5555,tcp://sim-b:5555 --ray-address auto
 
 Needs the optional extra: ``pip install -e '.[ray]'``.
@@ -17,12 +21,14 @@ Needs the optional extra: ``pip install -e '.[ray]'``.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from functools import partial
 
+from torchrl_atc.bridge import auth
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.keys import MASK, REWARD
@@ -63,7 +69,9 @@ def main(argv=None) -> int:
     procs = []
     if args.servers:
         urls = args.servers
-    else:
+    else:  # local servers share a fresh secret with the workers Ray starts from this environment
+        if auth.load_secret() is None:
+            os.environ[auth.SECRET_ENV] = auth.new_token()
         urls, procs = start_local_servers(args.workers, args.first_port)
     try:
         ray.init(address=args.ray_address, num_cpus=None if args.ray_address else len(urls),

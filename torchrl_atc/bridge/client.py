@@ -120,7 +120,8 @@ class SimClient:
         t["decode_s"] += time.perf_counter() - t2
         t["server_s"] += reply.meta.get("handle_s", 0.0)
         if reply.kind == P.ERROR:
-            raise P.remote_error(reply.meta, f"simulator server at {self.url}: ")
+            where = "the simulator server" if self._private_dir else f"the simulator server at {self.url}"
+            raise P.remote_error(reply.meta, f"{where}: ")
         if reply.kind != kind | P.REPLY:
             raise P.ProtocolError(f"expected a {P.KIND_NAMES[kind]} reply, got a {reply.name}")
         return reply

@@ -100,7 +100,10 @@ def remote_error(meta: dict, prefix: str = "") -> RemoteError:
     cls = _REMOTE_CLASSES.get(base)
     if cls is None:
         cls = _REMOTE_CLASSES[base] = type(f"Remote{base.__name__}", (RemoteError, base), {"__module__": __name__})
-    exc = cls(prefix + str(meta.get("message", "?")))
+    message = str(meta.get("message", "?"))
+    if message.startswith(f"{base.__name__}: "):  # the type is the exception's own now
+        message = message[len(base.__name__) + 2:]
+    exc = cls(prefix + message)
     exc.remote_type = str(meta.get("type", base.__name__))
     return exc
 

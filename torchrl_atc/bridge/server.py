@@ -282,6 +282,10 @@ def _answer(ctx: pynng.Context, server: Server, stop: threading.Event) -> None:
         try:
             frame = ctx.recv_msg().bytes  # not recv(): pynng 0.9's recv() fails on an empty message
         except pynng.NNGException:  # Closed at shutdown
+            try:
+                ctx.close()  # now, not in a noisy __del__ after the socket is gone
+            except pynng.NNGException:
+                pass
             return
         reply, shutdown = server.handle(frame)
         try:
