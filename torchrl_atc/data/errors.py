@@ -2,7 +2,8 @@
 
 A reader never lets a raw ``ValueError``/``IndexError`` escape from deep inside its parsing:
 it says which file, which line (1-based, as an editor shows it) and which field is wrong, so
-that a user can open the file at that line and see the problem.
+that a user can open the file at that line and see the problem. A damaged container (a
+``.7z`` archive) has no line to point at: its error names the file alone.
 """
 
 from __future__ import annotations
@@ -15,18 +16,20 @@ class DataFormatError(ValueError):
 
     Attributes:
         path: the file, as given to the reader.
-        line: 1-based line number of the offending line.
+        line: 1-based line number of the offending line, or None where the file has no
+            lines to point at (a damaged ``.7z`` archive, one over a size limit).
         field: name of the offending field (``"lat"``, ``"n_points"``...), or None when the
             whole line is wrong.
         point: 1-based index of the offending point within its line, or None.
         reason: what is wrong, e.g. ``"'abc' is not a number"``.
 
-    ``str()`` reads ``M1_example.dat:17: field 'lat' of point 3: 'abc' is not a number``.
+    ``str()`` reads ``M1_example.dat:17: field 'lat' of point 3: 'abc' is not a number``, or
+    ``sample.so6.7z: CRC mismatch...`` without a line.
     """
 
-    def __init__(self, path: str | Path, line: int, field: str | None, reason: str, *, point: int | None = None):
+    def __init__(self, path: str | Path, line: int | None, field: str | None, reason: str, *, point: int | None = None):
         self.path = Path(path)
-        self.line = int(line)
+        self.line = None if line is None else int(line)
         self.field = field
         self.point = point
         self.reason = reason
@@ -41,7 +44,7 @@ class DataFormatError(ValueError):
             where.append(f"field {self.field!r}")
         if self.point is not None:
             where.append(f"of point {self.point}" if where else f"point {self.point}")
-        location = f"{self.path.name}:{self.line}"
+        location = self.path.name if self.line is None else f"{self.path.name}:{self.line}"
         return f"{location}: {' '.join(where)}: {self.reason}" if where else f"{location}: {self.reason}"
 
 
