@@ -32,15 +32,29 @@ Cleaning, in this order, vectorised over the whole day:
    merged and flights under 2 points dropped (:meth:`FlightPlans.from_points`).
 
 Every reason is a key of ``FlightPlans.dropped``, present even when its count is 0.
+
+What no real day holds is an error instead (a :class:`DataFormatError` naming the file, line
+and field): a flight level outside :data:`~torchrl_atc.data.checks.TRACK_FL_RANGE`, a
+latitude/longitude outside the globe, a non-finite number, a segment ending more than a day
+after it starts, one flight id given to two flights (rows of one id with another callsign,
+origin or destination than its first row's, or one segment listed twice), an id holding the
+``#`` of cut parts. An archive is read only if it holds one file whose declared size is at
+most :data:`MAX_SO6_BYTES` and :data:`MAX_UNPACK_RATIO` times the archive's (checked before
+a byte is decompressed, so that a decompression bomb fails at once); a damaged one is a
+single-line error naming the archive, whatever py7zr raised.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import os
 from pathlib import Path
 
 import numpy as np
 
+from torchrl_atc.data.checks import (
+    LAT_LIMIT_DEG, LON_LIMIT_DEG, TRACK_FL_RANGE, first_outside, first_repeat, first_unconvertible, unconvertible_reason,
+)
 from torchrl_atc.data.errors import DataFormatError
 from torchrl_atc.data.flightplan import FlightPlans
 from torchrl_atc.data.regions import EVERYWHERE, Box, region as as_region
@@ -59,10 +73,18 @@ _NUMERIC = {
     "date_begin": np.int64, "date_end": np.int64, "lat_begin": np.float64, "lon_begin": np.float64,
     "lat_end": np.float64, "lon_end": np.float64, "sequence": np.int64, "length": np.float64, "parity": np.int64,
 }
-_TEXT = ("aircraft_type", "callsign", "flight_id")
+_TEXT = ("origin", "destination", "aircraft_type", "callsign", "flight_id")
+_SAME_PER_FLIGHT = ("callsign", "origin", "destination")  # the sample's aircraft types do change within a flight
 DAY_S = 86_400.0
 MAX_MIDNIGHT_GAP_S = 6 * 3600.0  # longest segment a midnight crossing may leave (the sample's: <= 3 h)
 MAX_SPEED_MPS = 1000.0  # ground speed no airliner reaches; teleports in the sample are 10^4 m/s
+# so6 text read at most (bytes, plain or unpacked): 27 times the Europe sample's 19.3 MB (a
+# light day, 11,043 flights; a record day has about 37,000). Parsing holds about 12 times
+# the text in memory (245 MB for the sample), so some 6 GB at the limit.
+MAX_SO6_BYTES = 512 * 2**20
+# Unpacked over archive size at most: so6 text packs 6:1 (the sample; xz -9e does no
+# better), a decompression bomb of zeros 7,000:1 (LZMA) to 30,000:1 (zstd).
+MAX_UNPACK_RATIO = 50.0
 
 
 def read_so6(path: str | Path, region: "Box | str | None" = None, floor_fl: float | None = 245,
@@ -79,21 +101,24 @@ def read_so6(path: str | Path, region: "Box | str | None" = None, floor_fl: floa
 
     Raises:
         DataFormatError: a row has the wrong number of columns, a field is not a number, a
-            time or date is invalid, or a latitude/longitude is out of range.
+            time or date is invalid, a value is outside what a real day holds, two flights
+            share an id, or the archive is damaged or over the size limits (see the module
+            docstring).
     """
     return flights_from_rows(read_rows(path), region, floor_fl, median_kernel)
 
 
-def read_rows(path: str | Path) -> dict:
+def read_rows(path: str | Path, *, max_bytes: int = MAX_SO6_BYTES, max_ratio: float = MAX_UNPACK_RATIO) -> dict:
     """The rows of an so6 file, parsed and checked but not yet made into flights.
 
     A dict of [N] arrays (times in seconds since the epoch, angles in degrees, text columns
     as bytes, ``line`` the 1-based line of each row) plus ``"file"``, the file's name.
     Parsing is most of the cost of :func:`read_so6`; :func:`flights_from_rows` cuts the same
-    rows to any region and floor.
+    rows to any region and floor. ``max_bytes`` and ``max_ratio`` bound the so6 text (see
+    :data:`MAX_SO6_BYTES`, :data:`MAX_UNPACK_RATIO`): raise them for a day larger still.
     """
     path = Path(path)
-    return dict(_parse(path, _read_bytes(path)), file=path.name)
+    return dict(_parse(path, _read_bytes(path, max_bytes, max_ratio)), file=path.name)
 
 
 def flights_from_rows(rows: dict, region: "Box | str | None" = None, floor_fl: float | None = 245,
@@ -110,23 +135,65 @@ def flights_from_rows(rows: dict, region: "Box | str | None" = None, floor_fl: f
 # --- parsing -------------------------------------------------------------------------------
 
 
-def _read_bytes(path: Path) -> bytes:
-    """The text of a plain ``.so6`` file or of the single file inside a ``.so6.7z``."""
+def _read_bytes(path: Path, max_bytes: int, max_ratio: float) -> bytes:
+    """The text of a plain ``.so6`` file or of the single file inside a ``.so6.7z``, at most
+    ``max_bytes`` long."""
     if path.suffix != ".7z":
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise DataFormatError(path, None, None, f"{size:,} bytes, more than the {max_bytes:,} an so6 file may hold (max_bytes)")
         return path.read_bytes()
+    with open(path, "rb") as fh:  # the system's errors (no such file...) are not the archive's
+        try:
+            return _unpack(path, fh, max_bytes, max_ratio)
+        except (DataFormatError, MemoryError):
+            raise
+        except Exception as exc:  # py7zr and its decompressors raise all kinds on a damaged archive
+            raise DataFormatError(path, None, None, _archive_trouble(exc)) from None
+
+
+def _unpack(path: Path, fh, max_bytes: int, max_ratio: float) -> bytes:
+    """The single file of the archive open in ``fh``. Its declared size is checked against
+    the limits before a byte is decompressed; py7zr decompresses no more than that size, and
+    raises past ``max_bytes`` as it goes."""
     import py7zr
     from py7zr.io import BytesIOFactory
 
-    with py7zr.SevenZipFile(path) as archive:
+    archive_bytes = os.fstat(fh.fileno()).st_size
+    with py7zr.SevenZipFile(fh, max_extract_size=max_bytes) as archive:
         members = [m for m in archive.list() if not m.is_directory]
         if len(members) != 1:
-            raise DataFormatError(path, 1, None, f"expected one .so6 file in the archive, found {len(members)}")
-        member = members[0]
-        factory = BytesIOFactory(limit=member.uncompressed + 1)
+            raise DataFormatError(path, None, None, f"expected one .so6 file in the archive, found {len(members)}")
+        name, size = members[0].filename, members[0].uncompressed
+        if size > max_bytes:
+            raise DataFormatError(path, None, None, f"{name} would unpack to {size:,} bytes, more than the {max_bytes:,} "
+                                  "an so6 file may hold (max_bytes)")
+        if size > max_ratio * archive_bytes:
+            raise DataFormatError(path, None, None, f"{name} would unpack to {size:,} bytes from {archive_bytes:,}, "
+                                  f"{size / archive_bytes:,.0f} times more, where so6 text packs about 6:1 "
+                                  f"(max_ratio {max_ratio:g}): a decompression bomb?")
+        factory = BytesIOFactory(limit=size)
         archive.extractall(factory=factory)
-    buffer = factory.get(member.filename)
+    buffer = factory.get(name)
     buffer.seek(0)
-    return buffer.read()
+    text = buffer.read()
+    if len(text) != size:
+        raise DataFormatError(path, None, None, f"{name} unpacked to {len(text):,} bytes, the archive says {size:,}")
+    return text
+
+
+def _archive_trouble(exc: Exception) -> str:
+    """One line on what py7zr, or a decompressor under it, found wrong with an archive."""
+    from py7zr.exceptions import CrcError, PasswordRequired, UnsupportedCompressionMethodError
+
+    if isinstance(exc, PasswordRequired):
+        return "the archive is encrypted, and no password is given"
+    if isinstance(exc, UnsupportedCompressionMethodError):
+        return "the archive is compressed with a method py7zr cannot decompress"
+    if isinstance(exc, CrcError):
+        return "damaged archive: the unpacked data fail their CRC check"
+    detail = str(exc).strip().split("\n")[0][:200]
+    return f"not a 7z archive, or a damaged one ({type(exc).__name__}{': ' + detail if detail else ''})"
 
 
 def _parse(path: Path, raw: bytes) -> dict[str, np.ndarray]:
@@ -149,22 +216,74 @@ def _parse(path: Path, raw: bytes) -> dict[str, np.ndarray]:
         text = np.array(tokens[_COL[name]::width])
         try:
             cols[name] = text.astype(dtype)
-        except ValueError:
+        except (ValueError, OverflowError):
             _check_column_counts(path, lines)
-            _raise_not_a_number(path, name, text, line_no, dtype)
+            k = first_unconvertible(text, dtype)
+            raise DataFormatError(path, line_no[k], name, unconvertible_reason(text[k], dtype)) from None
     for name in _TEXT:
         cols[name] = np.array(tokens[_COL[name]::width])  # bytes; decoded per flight, not per row
-    for name in ("lat_begin", "lon_begin", "lat_end", "lon_end"):
-        limit = 90.0 if name.startswith("lat") else 180.0
-        cols[name] = cols[name] / 60.0
-        bad = np.flatnonzero(~(np.abs(cols[name]) <= limit))
-        if len(bad):
-            v = cols[name][bad[0]]
-            raise DataFormatError(path, line_no[bad[0]], name, f"{v * 60:g} arc-minutes = {v:g} degrees, outside [-{limit:g}, {limit:g}]")
+    _check_positions_and_levels(path, cols)
+    midnight = {when: _utc_midnight_s(path, f"date_{when}", cols[f"date_{when}"], line_no) for when in ("begin", "end")}
+    b = first_outside(midnight["end"] - midnight["begin"], 0.0, DAY_S)
+    if b is not None:
+        raise DataFormatError(path, line_no[b], "date_end", f"{cols['date_end'][b]:06d} is neither date_begin "
+                              f"{cols['date_begin'][b]:06d} nor the day after (a segment crosses midnight once at most)")
     for when in ("begin", "end"):
-        cols[f"t_{when}"] = (_utc_midnight_s(path, f"date_{when}", cols[f"date_{when}"], line_no)
-                             + _seconds_of_day(path, f"t_{when}", cols[f"t_{when}"], line_no))
+        cols[f"t_{when}"] = midnight[when] + _seconds_of_day(path, f"t_{when}", cols[f"t_{when}"], line_no)
+    _check_flight_ids(path, cols)
     return cols
+
+
+def _check_positions_and_levels(path: Path, cols: dict[str, np.ndarray]) -> None:
+    """Latitudes and longitudes turned into degrees and checked on the globe, flight levels
+    checked within :data:`~torchrl_atc.data.checks.TRACK_FL_RANGE`, lengths finite."""
+    line = cols["line"]
+    for name in ("lat_begin", "lon_begin", "lat_end", "lon_end"):
+        limit = LAT_LIMIT_DEG if name.startswith("lat") else LON_LIMIT_DEG
+        cols[name] = cols[name] / 60.0
+        b = first_outside(cols[name], -limit, limit)
+        if b is not None:
+            v = cols[name][b]
+            raise DataFormatError(path, line[b], name, f"{v * 60:g} arc-minutes = {v:g} degrees, outside [-{limit:g}, {limit:g}]")
+    lo, hi = TRACK_FL_RANGE
+    for name in ("fl_begin", "fl_end"):
+        b = first_outside(cols[name], lo, hi)
+        if b is not None:
+            raise DataFormatError(path, line[b], name, f"FL {cols[name][b]:g} is outside [FL {lo:g}, FL {hi:g}], the levels a recorded track can hold")
+    bad = np.flatnonzero(~np.isfinite(cols["length"]))
+    if len(bad):
+        raise DataFormatError(path, line[bad[0]], "length", f"{cols['length'][bad[0]]:g} is not a finite number")
+
+
+def _check_flight_ids(path: Path, cols: dict[str, np.ndarray]) -> None:
+    """Raise where one flight id seems to name two flights: an id holding the ``#`` of cut
+    parts, a row whose callsign, origin or destination is not its flight's first row's, or
+    a segment (sequence number, times and positions) listed twice."""
+    line = cols["line"]
+    ids, first_row, flight = np.unique(cols["flight_id"], return_index=True, return_inverse=True)
+    flight = flight.ravel()
+    marked = first_row[np.char.find(ids, b"#") >= 0]
+    if len(marked):
+        r = marked.min()
+        raise DataFormatError(path, line[r], "flight_id", f"{_text(cols['flight_id'][r])!r} holds '#', the mark of a cut flight's parts")
+    for name in _SAME_PER_FLIGHT:
+        values, first = cols[name], first_row[flight]
+        bad = np.flatnonzero(values != values[first])
+        if len(bad):
+            b, f = bad[0], first[bad[0]]
+            raise DataFormatError(path, line[b], name, f"{_text(values[b])!r}, where line {line[f]} of flight {_text(ids[flight[b]])} "
+                                  f"says {_text(values[f])!r}: one id for two flights?")
+    segment = np.rec.fromarrays([flight] + [cols[c] for c in ("sequence", "t_begin", "t_end", "lat_begin", "lon_begin", "lat_end", "lon_end")])
+    repeat = first_repeat(segment.view(np.dtype((np.void, segment.dtype.itemsize))))
+    if repeat is not None:
+        earlier, later = repeat
+        raise DataFormatError(path, line[later], None, f"the segment of line {line[earlier]} again (flight "
+                              f"{_text(ids[flight[later]])}): one id for two flights?")
+
+
+def _text(value: bytes) -> str:
+    """A token of the file as text (bytes that are not UTF-8 replaced)."""
+    return value.decode(errors="replace")
 
 
 def _check_column_counts(path: Path, lines: list[bytes]) -> None:
@@ -173,17 +292,6 @@ def _check_column_counts(path: Path, lines: list[bytes]) -> None:
         n = len(ln.split())
         if n and n != len(COLUMNS):
             raise DataFormatError(path, i + 1, None, f"{n} columns, an so6 row has {len(COLUMNS)}")
-
-
-def _raise_not_a_number(path: Path, name: str, text: np.ndarray, line_no: np.ndarray, dtype) -> None:
-    """Raise for the first entry of a numeric column that does not parse."""
-    convert = int if dtype is np.int64 else float
-    for row, token in enumerate(text):
-        try:
-            convert(token)
-        except ValueError:
-            raise DataFormatError(path, line_no[row], name, f"{token.decode(errors='replace')!r} is not a number") from None
-    raise DataFormatError(path, line_no[0], name, "does not convert to numbers")
 
 
 def _seconds_of_day(path: Path, name: str, hhmmss: np.ndarray, line_no: np.ndarray) -> np.ndarray:
