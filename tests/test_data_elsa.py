@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from torchrl_atc.data import DataFormatError, FlightPlans, active_counts, day_info, read_elsa_m1
+from torchrl_atc.data.checks import MAX_PLAN_DURATION_S, MAX_PLAN_SPEED_MPS, PLAN_FL_RANGE
 from torchrl_atc.geodesy import FLIGHT_LEVEL_M
 
 
@@ -74,6 +75,14 @@ def test_reference_numbers_of_the_data_readme(day):
     assert info["segment_speed_p95_mps"] == pytest.approx(261, abs=2)
     assert info["time_in_airspace_median_min"] == pytest.approx(26, abs=2)
     assert info["time_in_airspace_p90_min"] == pytest.approx(54, abs=2)
+
+
+def test_reference_day_is_well_inside_the_plan_bounds(day):
+    """The bounds refuse nonsense, not the real day: FL 240-430, 191-295 m/s, flights under 2 h."""
+    fl = day.altitude_m / FLIGHT_LEVEL_M
+    assert PLAN_FL_RANGE[0] + 200 < fl.min() and fl.max() < PLAN_FL_RANGE[1] - 200
+    assert np.nanmax(day.segment_speeds_mps()) < MAX_PLAN_SPEED_MPS / 1.4
+    assert np.max(day.last_time_s - day.first_time_s) < MAX_PLAN_DURATION_S / 12
 
 
 def test_readme_12241_is_the_day_without_its_midnight_flight(day):
@@ -178,6 +187,9 @@ def test_error_reads_like_the_spec_and_pickles(tmp_path):
     again = pickle.loads(pickle.dumps(err))
     assert str(again) == str(err) and again.point == 3
     assert str(DataFormatError("x.so6", 4, None, "19 columns")) == "x.so6:4: 19 columns"
+    container = DataFormatError(tmp_path / "x.so6.7z", None, None, "damaged archive")
+    assert str(container) == "x.so6.7z: damaged archive" and container.line is None
+    assert str(pickle.loads(pickle.dumps(container))) == str(container)
 
 
 def test_windows_line_ends_and_an_empty_day(tmp_path, m1_lines):

@@ -7,7 +7,8 @@ import py7zr
 import pytest
 
 from torchrl_atc.data import REGIONS, Box, DataFormatError, FlightPlans, active_counts, load_source, read_so6, region
-from torchrl_atc.data.so6 import MAX_SPEED_MPS
+from torchrl_atc.data.checks import TRACK_FL_RANGE
+from torchrl_atc.data.so6 import MAX_SO6_BYTES, MAX_SPEED_MPS, MAX_UNPACK_RATIO
 from torchrl_atc.geodesy import FLIGHT_LEVEL_M, central_angle, from_unit_vectors, to_unit_vectors
 
 JAN1 = 1514764800.0  # 2018-01-01T00:00:00Z
@@ -98,6 +99,17 @@ def test_europe_has_all_11043_flights_before_filtering(europe_raw):
 
 def test_europe_loads_in_a_couple_of_seconds(europe_load):
     assert europe_load[0] < 5.0  # about 1 s here; generous for slow CI machines
+
+
+def test_the_real_day_is_well_inside_the_bounds_and_limits(europe_raw, so6_archive):
+    """Its altitude spikes (FL -33 to FL 1263) are within the track levels; its archive
+    (3.2 MB unpacking to 19.3 MB, 6:1) far within the size and ratio limits."""
+    fl = europe_raw.altitude_m / FLIGHT_LEVEL_M
+    assert TRACK_FL_RANGE[0] < fl.min() < -30 and 1260 < fl.max() < TRACK_FL_RANGE[1]
+    with py7zr.SevenZipFile(so6_archive) as archive:
+        (member,) = archive.list()
+    assert member.uncompressed < MAX_SO6_BYTES / 25
+    assert member.uncompressed / so6_archive.stat().st_size < MAX_UNPACK_RATIO / 8
 
 
 def test_no_flight_flies_impossibly_fast_or_backwards(europe_raw):

@@ -11,7 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_atc.data import MissingDataError, data_dir as resolve_data_dir, default_source, fetch, format_report, load_source
+from torchrl_atc.data import (
+    DataFormatError, MissingDataError, data_dir as resolve_data_dir, default_source, fetch, format_report, load_source,
+)
 from torchrl_atc.data.fetch import SO6_SHA256, SO6_WHEEL_MEMBER, FetchError, extract_from_wheel, write_atomically
 
 fetch_module = importlib.import_module("torchrl_atc.data.fetch")  # the package's `fetch` is the function
@@ -82,6 +84,16 @@ def test_missing_file_says_where_and_what_to_run(tmp_path):
         load_source("elsa", tmp_path)
     with pytest.raises(MissingDataError, match="nowhere.dat"):
         load_source(str(tmp_path / "nowhere.dat"))
+
+
+def test_a_damaged_archive_is_one_clear_error(tmp_path, data_dir):
+    """Through the cache too: the first 100 KB of the real archive, named, no py7zr traceback."""
+    path = tmp_path / "cut.so6.7z"
+    path.write_bytes((data_dir / "so6" / "sample_m3.so6.7z").read_bytes()[:100_000])
+    with pytest.raises(DataFormatError) as caught:
+        load_source(str(path))
+    assert str(caught.value).startswith("cut.so6.7z: not a 7z archive, or a damaged one")
+    assert caught.value.__cause__ is None and caught.value.__suppress_context__
 
 
 @pytest.mark.parametrize("spec, opts, words", [
