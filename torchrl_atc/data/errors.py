@@ -23,8 +23,8 @@ class DataFormatError(ValueError):
         point: 1-based index of the offending point within its line, or None.
         reason: what is wrong, e.g. ``"'abc' is not a number"``.
 
-    ``str()`` reads ``M1_example.dat:17: field 'lat' of point 3: 'abc' is not a number``, or
-    ``sample.so6.7z: CRC mismatch...`` without a line.
+    ``str()`` reads ``M1_example.dat:17: field 'lat' of point 3: 'abc' is not a number``;
+    without a line, ``sample_m3.so6.7z: damaged archive: the unpacked data fail their CRC check``.
     """
 
     def __init__(self, path: str | Path, line: int | None, field: str | None, reason: str, *, point: int | None = None):
