@@ -249,7 +249,8 @@ def _check_positions_and_levels(path: Path, cols: dict[str, np.ndarray]) -> None
     for name in ("fl_begin", "fl_end"):
         b = first_outside(cols[name], lo, hi)
         if b is not None:
-            raise DataFormatError(path, line[b], name, f"FL {cols[name][b]:g} is outside [FL {lo:g}, FL {hi:g}], the levels a recorded track can hold")
+            raise DataFormatError(path, line[b], name, f"FL {cols[name][b]:g} is outside [FL {lo:g}, FL {hi:g}], "
+                                  "the levels a recorded track can hold")
     bad = np.flatnonzero(~np.isfinite(cols["length"]))
     if len(bad):
         raise DataFormatError(path, line[bad[0]], "length", f"{cols['length'][bad[0]]:g} is not a finite number")
