@@ -318,7 +318,7 @@ def test_running_out_of_slots_undoes_the_step_and_says_so(synthetic_day, serve):
     try:
         client.configure(settings)
         client.reset()
-        with pytest.raises(RuntimeError, match=r"not applied.*") as info:
+        with pytest.raises(RuntimeError, match=r"not applied.*\(session unchanged: 1 scenario of .test. at step \d+\)") as info:
             for _ in range(200):
                 client.step(keep)
         assert isinstance(info.value, P.RemoteError) and info.value.remote_type == "SlotsExhaustedError"

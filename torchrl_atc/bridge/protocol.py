@@ -103,6 +103,8 @@ def remote_error(meta: dict, prefix: str = "") -> RemoteError:
     message = str(meta.get("message", "?"))
     if message.startswith(f"{base.__name__}: "):  # the type is the exception's own now
         message = message[len(base.__name__) + 2:]
+    if meta.get("state"):
+        message += f" (session {meta['state']})"
     exc = cls(prefix + message)
     exc.remote_type = str(meta.get("type", base.__name__))
     return exc

@@ -287,11 +287,13 @@ class Session:
         """Where the session is, in words (what an error reply says it left the session in)."""
         if self.config is None:
             return "not configured"
+        n = self.config.batch
+        what = f"{n} scenario{'s' if n > 1 else ''} of {self.config.split!r}"
         if self._result is None:
-            return f"configured ({self.config.batch} scenarios of {self.config.split!r}), not reset"
+            return f"configured ({what}), not reset"
         steps = self.sim.steps
         at = f"step {int(steps[0])}" if len(set(steps.tolist())) == 1 else f"steps {int(steps.min())}-{int(steps.max())}"
-        return f"unchanged: {self.config.batch} scenarios of {self.config.split!r} at {at}"
+        return f"unchanged: {what} at {at}"
 
     # ---------------------------------------------------------------- internals
     @contextmanager
