@@ -20,24 +20,30 @@ halves the file, and every value still reads back within half a unit of its last
 
 Messages are written in compressed chunks as the run goes and the file is flushed after
 every chunk, so a killed run leaves a file that :func:`read_steps` reads up to its last
-complete chunk.
+complete chunk. Reading goes past damage (:mod:`torchrl_atc.record.recover`): a damaged
+chunk loses its own messages only, and :func:`read_log` reports what was lost (the other
+readers warn with :class:`~torchrl_atc.record.recover.LogDamageWarning`). A file without
+its footer (a killed run) reads here, but indexed readers such as Foxglove need one:
+:func:`~torchrl_atc.record.recover.repair` (``torchrl-atc logs repair``) rewrites it whole.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from tensordict import TensorDict, TensorDictBase
 
 from torchrl_atc.keys import (ACTION, ACTIONS, DONE, EVENT_VALUES, EVENTS, FLIGHT, GRID_COUNTS, GRID_SHAPE, LOCAL,
                               LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS, REWARD, REWARD_TERM_VALUES,
                               REWARD_TERMS)
+from torchrl_atc.record.recover import LogDamageWarning, LogReport, LogScan
 
 UNIT_DECIMALS = {"rad": 7, "mps": 2, "mps2": 4, "m": 0, "km": 3, "s": 1, "sin": 4, "cos": 4}
 """Decimal places kept for a value, by the unit suffix of its name (see :mod:`torchrl_atc.keys`):
@@ -207,26 +213,58 @@ def _rounded(values: torch.Tensor, places: tuple[int, ...]) -> list:
     return (torch.round(values.double() * scale) / scale).tolist()
 
 
-def read_records(path: str | Path):
-    """(metadata dict, list of (topic, schema name, log time ns, payload dict, channel
-    metadata)) of a file, up to its last complete chunk if the run that wrote it was killed."""
+@dataclass
+class RolloutLog:
+    """A log as :func:`read_log` read it."""
+
+    metadata: dict
+    """The ``run`` metadata record, values decoded from JSON where they are JSON."""
+    messages: list
+    """(topic, schema name, log time ns, payload dict, channel metadata) per message, in file order."""
+    report: LogReport
+    """Whether the file was complete, what was skipped and lost."""
+
+
+def read_log(path: str | Path) -> RolloutLog:
+    """Every recoverable message of a log, and the :class:`LogReport` of what could not be read:
+    a file cut short (a killed run: no footer) reads up to its last complete chunk, a damaged
+    chunk is skipped (only its messages are lost). Raises
+    :class:`~torchrl_atc.record.recover.LogFormatError` (a ``ValueError``) for a file that is
+    not MCAP at all."""
     metadata, messages = {}, []
     channels, schemas = {}, {}
-    with open(path, "rb") as f:
-        try:
-            for record in StreamReader(f, skip_magic=False).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), dict(record.metadata))
-                elif isinstance(record, Metadata) and record.name == "run":
-                    metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
-                elif isinstance(record, Message):
-                    topic, schema, channel_meta = channels[record.channel_id]
-                    messages.append((topic, schema, record.log_time, json.loads(record.data), channel_meta))
-        except Exception:  # a truncated tail: keep what was complete
-            pass
-    return metadata, messages
+    scan = LogScan(path)
+    for record in scan.records():
+        if isinstance(record, Message):
+            topic, schema, channel_meta = channels[record.channel_id]
+            try:
+                payload = json.loads(record.data)
+            except ValueError:
+                scan.report.undecodable += 1
+                scan.report.messages -= 1
+                continue
+            messages.append((topic, schema, record.log_time, payload, channel_meta))
+        elif isinstance(record, Channel):
+            channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), dict(record.metadata))
+        elif isinstance(record, Schema):
+            schemas[record.id] = record.name
+        elif isinstance(record, Metadata) and record.name == "run":
+            metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
+    return RolloutLog(metadata, messages, scan.report)
+
+
+def read_records(path: str | Path):
+    """(metadata dict, list of (topic, schema name, log time ns, payload dict, channel
+    metadata)) of a file: :func:`read_log` without the report, which is a
+    :class:`~torchrl_atc.record.recover.LogDamageWarning` when the file was cut short or damaged."""
+    log = read_log(path)
+    _warn(log.report)
+    return log.metadata, log.messages
+
+
+def _warn(report: LogReport) -> None:
+    if not report.clean:
+        warnings.warn(LogDamageWarning(report.headline()), stacklevel=3)
 
 
 def read_steps(path: str | Path) -> dict[tuple[str, int], list[TensorDict]]:
