@@ -10,6 +10,7 @@ import time
 import pytest
 import torch
 import torchrl
+from mcap.reader import make_reader
 
 from torchrl_atc.cli.logs_cmd import summarise
 from torchrl_atc.cli.main import main as cli
@@ -19,7 +20,7 @@ from torchrl_atc.keys import (ACTIONS, EVENTS, GRID_COUNTS, LOCAL, LOCAL_FEATURE
                               REWARD_TERM_VALUES)
 from torchrl_atc.modules.kbsf import KBSF_FEATURES
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch
-from torchrl_atc.record import RolloutRecorder, kbsf_transitions, read_records, read_steps
+from torchrl_atc.record import LogDamageWarning, RolloutRecorder, kbsf_transitions, read_log, read_records, read_steps
 from torchrl_atc.record.mcap_log import decimals
 
 
@@ -125,6 +126,17 @@ def test_inspect_and_plot(recorded, tmp_path, capsys):
     path, scores = recorded
     summary = summarise(str(path))
     assert summary["messages"] == 2 * sum(s["steps"] for s in summary["scenarios"].values())
+    assert summary["log"].startswith("run.mcap: complete, ") and summary["integrity"]["clean"]
+    steps = read_steps(path)
+    for scenario, day in summary["scenarios"].items():  # the figures of the payloads, as the TensorDicts give them
+        preset, index = scenario.split("/")
+        seq = steps[preset, int(index)]
+        assert day["steps"] == len(seq)
+        assert day["flights"] == len(set(torch.cat([st["flight"] for st in seq]).tolist()))
+        assert day["conflict_aircraft_steps"] == sum(int((st["events"][:, EVENTS.index("conflict")] > 0).sum())
+                                                     for st in seq)
+        reward = sum(st["reward"].double().sum().item() for st in seq)
+        assert day["reward_per_flight_seen"] == pytest.approx(reward / day["flights"], rel=1e-6)
     assert summary["first_time"].startswith("2010-05-0")
     assert sorted(summary["scenarios"]) == [f"medium/{s}" for s in sorted(scores.scenario.tolist())]
     assert cli(["logs", "inspect", str(path), "--json"]) == 0
@@ -152,7 +164,7 @@ time.sleep(120)
 """
 
 
-def test_a_killed_writer_leaves_a_readable_file(tmp_path, synthetic_day):
+def test_a_killed_writer_leaves_a_readable_file_that_repair_completes(tmp_path, synthetic_day, capsys):
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path), synthetic_day], stdout=subprocess.PIPE, text=True)
     try:
@@ -161,7 +173,27 @@ def test_a_killed_writer_leaves_a_readable_file(tmp_path, synthetic_day):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
-    steps = read_steps(path)["medium", 0]
+    with pytest.warns(LogDamageWarning, match="killed.mcap: cut short"):
+        steps = read_steps(path)["medium", 0]
     assert len(steps) >= 60  # everything up to the last complete chunk
     times = [st["time_s"][0].item() for st in steps if len(st)]
     assert times == sorted(times)
+    read = read_log(path)
+    report = read.report
+    assert not report.complete and not report.damage and report.cut_at == path.stat().st_size
+    assert report.messages == len(read.messages) == 2 * len(steps) and report.messages_lost == 0
+    with open(path, "rb") as f, pytest.raises(Exception):
+        make_reader(f).get_summary()  # no footer: what an indexed reader (Foxglove) cannot open
+    assert cli(["logs", "inspect", str(path), "--strict"]) == 1
+    assert "cut short at byte" in capsys.readouterr().out
+    out = tmp_path / "whole.mcap"
+    assert cli(["logs", "repair", str(path), "-o", str(out)]) == 0
+    assert f"wrote {out}: {report.messages:,} messages" in capsys.readouterr().out
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == report.messages
+        assert sum(1 for _ in reader.iter_messages()) == report.messages
+        assert {c.topic for c in reader.get_summary().channels.values()} == {"/medium/step/0", "/medium/traffic/0"}
+    repaired = read_log(out)
+    assert repaired.report.clean and repaired.metadata == read.metadata
+    assert sorted(repaired.messages, key=lambda m: (m[0], m[2])) == sorted(read.messages, key=lambda m: (m[0], m[2]))

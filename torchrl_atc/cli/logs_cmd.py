@@ -1,7 +1,10 @@
-"""``torchrl-atc logs inspect FILE`` and ``torchrl-atc logs plot FILE``: look into an MCAP rollout log."""
+"""``torchrl-atc logs inspect FILE``, ``logs plot FILE`` and ``logs repair FILE``: look into an MCAP
+rollout log, and rewrite one that was cut short or damaged into a complete file."""
 
 from __future__ import annotations
 
+import json
+import math
 from collections import Counter
 from datetime import datetime, timezone
 
@@ -9,52 +12,103 @@ from torchrl_atc.cli.common import emit
 
 
 def register(groups) -> None:
-    parser = groups.add_parser("logs", help="inspect and plot MCAP rollout logs")
+    parser = groups.add_parser("logs", help="inspect, plot and repair MCAP rollout logs")
     cmds = parser.add_subparsers(dest="command", required=True)
-    p = cmds.add_parser("inspect", help="time span, flights, channels, messages, conflicts, reward per aircraft")
-    p.add_argument("file")
-    p.add_argument("--json", action="store_true")
+    p = cmds.add_parser("inspect", help="time span, flights, channels, messages, conflicts, reward per aircraft; "
+                                        "whether the file is complete, cut short or damaged, and what was recovered")
+    p.add_argument("file", help="the MCAP rollout log")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 1 when the file was cut short or damaged (it is still summarised)")
     p.set_defaults(func=_inspect)
     p = cmds.add_parser("plot", help="the tracks on a map as PNG, conflicts marked")
-    p.add_argument("file")
+    p.add_argument("file", help="the MCAP rollout log")
     p.add_argument("--out", default=None, help="PNG path (default: next to the log)")
     p.add_argument("--preset", default=None, help="the reward preset of the day to plot (default: the first recorded)")
     p.add_argument("--scenario", type=int, default=None, help="the scenario to plot (default: the first recorded)")
     p.set_defaults(func=_plot)
+    p = cmds.add_parser("repair", help="rewrite a log that was cut short (a killed run) or damaged into a complete "
+                                       "MCAP file, summary and footer included, that indexed readers (Foxglove) open")
+    p.add_argument("file", help="the MCAP rollout log to read (never changed)")
+    p.add_argument("-o", "--out", default=None,
+                   help="the repaired file to write (default: FILE with .repaired.mcap for its suffix)")
+    p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    p.add_argument("--json", action="store_true", help="print what was read and written as JSON")
+    p.set_defaults(func=_repair)
 
 
 def summarise(path: str) -> dict:
-    """What ``logs inspect`` prints, as a dict."""
+    """What ``logs inspect`` prints, as a dict; ``integrity`` is the reader's
+    :class:`~torchrl_atc.record.LogReport` (complete, cut short, damaged, messages lost)."""
     from torchrl_atc.keys import EVENTS
-    from torchrl_atc.record import read_records, steps_of
+    from torchrl_atc.record import read_log
 
-    metadata, messages = read_records(path)
+    log = read_log(path)
+    messages = log.messages
     times = [m[2] for m in messages]
-    per_scenario = {}
-    for (preset, scenario), seq in sorted(steps_of(messages).items()):
-        flights = set()
-        reward = conflicts = 0.0
-        for st in seq:
-            flights.update(st["flight"].tolist())
-            reward += st["reward"].sum().item()
-            conflicts += (st["events"][:, EVENTS.index("conflict")] > 0).sum().item()
-        per_scenario[f"{preset}/{scenario}"] = {"steps": len(seq), "flights": len(flights),
-                                                "conflict_aircraft_steps": int(conflicts),
-                                                "reward_per_flight_seen": reward / max(len(flights), 1)}
+    days: dict[tuple[str, int], dict] = {}
+    conflict_of: dict[str | None, int] = {}  # the index of "conflict" in a channel's event names
+    for _, schema, _, step, meta in messages:  # from the payloads: building TensorDicts (steps_of) cost a third more
+        if schema != "torchrl_atc.Step":
+            continue
+        day = days.setdefault((meta["preset"], step["scenario"]), {"steps": 0, "flights": set(), "reward": 0.0,
+                                                                     "conflicts": 0})
+        layout = meta.get("events")
+        if layout not in conflict_of:
+            conflict_of[layout] = json.loads(layout).index("conflict") if layout else EVENTS.index("conflict")
+        conflict = conflict_of[layout]
+        day["steps"] += 1
+        day["flights"].update(step["flight"])
+        day["reward"] += math.fsum(step["reward"])
+        day["conflicts"] += sum(e[conflict] > 0 for e in step["events"])
+    per_scenario = {f"{preset}/{scenario}": {"steps": d["steps"], "flights": len(d["flights"]),
+                                             "conflict_aircraft_steps": int(d["conflicts"]),
+                                             "reward_per_flight_seen": d["reward"] / max(len(d["flights"]), 1)}
+                    for (preset, scenario), d in sorted(days.items())}
     iso = lambda ns: datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).isoformat()  # noqa: E731
+    report = log.report
     return {
         "file": path,
-        "run": {k: metadata[k] for k in ("policy", "source", "seed") if k in metadata},
+        "log": report.headline(),
+        **({"repaired": [r.get("headline", "") for r in log.repairs]} if log.repairs else {}),
+        "run": {k: log.metadata[k] for k in ("policy", "source", "seed") if k in log.metadata},
         "first_time": iso(min(times)) if times else None,
         "last_time": iso(max(times)) if times else None,
         "channels": dict(sorted(Counter(m[0] for m in messages).items())),
         "messages": len(messages),
         "scenarios": per_scenario,
+        "integrity": report.as_dict(),
     }
 
 
 def _inspect(args) -> int:
-    emit(summarise(args.file), args.json)
+    summary = summarise(args.file)
+    clean = summary["integrity"]["clean"]
+    if args.json:
+        emit(summary, True)
+    else:
+        problems = summary.pop("integrity")["problems"]
+        emit(summary, False)
+        for line in problems:
+            print(f"  {line}")
+    return 1 if args.strict and not clean else 0
+
+
+def _repair(args) -> int:
+    from torchrl_atc.record import repair
+
+    out = args.out or (args.file[:-5] if args.file.endswith(".mcap") else args.file) + ".repaired.mcap"
+    result = repair(args.file, out, overwrite=args.force)
+    report = result.pop("report")
+    if args.json:
+        emit({**result, "read": report.as_dict()}, True)
+        return 0
+    print(report.headline())
+    for line in report.describe():
+        print(f"  {line}")
+    print(f"wrote {out}: {result['messages']:,} messages, {result['schemas']} schemas, {result['channels']} channels, "
+          f"{result['metadata']} metadata and {result['attachments']} attachment records, a 'repair' metadata record "
+          f"of what was lost, the summary and the footer")
     return 0
 
 

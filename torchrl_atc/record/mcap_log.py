@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -223,6 +223,10 @@ class RolloutLog:
     """(topic, schema name, log time ns, payload dict, channel metadata) per message, in file order."""
     report: LogReport
     """Whether the file was complete, what was skipped and lost."""
+    repairs: list = field(default_factory=list)
+    """The reports (:meth:`LogReport.as_dict`) of the damaged files that ``logs repair`` made
+    this one from, from its ``repair`` metadata records: a repaired file is complete, but
+    these say what its source had lost."""
 
 
 def read_log(path: str | Path) -> RolloutLog:
@@ -231,7 +235,7 @@ def read_log(path: str | Path) -> RolloutLog:
     chunk is skipped (only its messages are lost). Raises
     :class:`~torchrl_atc.record.recover.LogFormatError` (a ``ValueError``) for a file that is
     not MCAP at all."""
-    metadata, messages = {}, []
+    metadata, messages, repairs = {}, [], []
     channels, schemas = {}, {}
     scan = LogScan(path)
     for record in scan.records():
@@ -250,7 +254,9 @@ def read_log(path: str | Path) -> RolloutLog:
             schemas[record.id] = record.name
         elif isinstance(record, Metadata) and record.name == "run":
             metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
-    return RolloutLog(metadata, messages, scan.report)
+        elif isinstance(record, Metadata) and record.name == "repair":
+            repairs.append(_maybe_json(record.metadata.get("report", "{}")))
+    return RolloutLog(metadata, messages, scan.report, repairs)
 
 
 def read_records(path: str | Path):

@@ -393,13 +393,13 @@ class LogScan:
         self._check(record, opcode)
         return record, end
 
-    def _plausible(self, p: int) -> bool:
-        if self._buf[p] not in _RESYNC:
+    def _plausible(self, p: int, opcodes: frozenset = _RESYNC) -> bool:
+        if self._buf[p] not in opcodes:
             return False
         if self._size - p < 9:
             return True  # a record header cut by the end of the file
         (length,) = struct.unpack_from("<Q", self._buf, p + 1)
-        return length < self._size
+        return length < max(self._size, 1 << 32)  # a cut record is longer than what is left, but not absurdly
 
     def _resync(self, pos: int) -> int | None:
         """The first offset after ``pos`` where a whole valid record starts, or None. Candidates
@@ -555,6 +555,12 @@ class LogScan:
             return
         opcode = self._buf[pos] if pos < self._size else None
         r.cut_record = kind or (_kind(opcode) if opcode is not None else None)
+        if kind is None and not self._plausible(pos, _RESYNC | _HEADER):  # not the start of a record a writer was cut in: damage
+            r.cut_record = "unreadable"
+            r.damage.append(Damage(pos, r.cut_bytes, _kind(opcode), "the bytes to the end of the file are no "
+                                   "MCAP record", messages=None, chunk=False))
+            r.cut_messages = 0
+            return
         if opcode == Opcode.CHUNK and not r.cut_in_summary:
             declared = struct.unpack_from("<Q", self._buf, pos + 1)[0] if self._size - pos >= 9 else None
             if declared is not None and declared < self._size * 4:
