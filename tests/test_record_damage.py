@@ -119,6 +119,19 @@ def test_a_flipped_byte_loses_only_its_own_chunk_and_says_so(log, tmp_path, wher
     assert [w.category for w in caught] == ([] if outcome == "nothing" else [LogDamageWarning])
 
 
+def test_a_flipped_byte_in_a_message_index_loses_no_message(log, tmp_path):
+    path, data, chunks = log
+    offset, length, _ = chunks[len(chunks) // 2]
+    bad = bytearray(data)
+    bad[offset + length + 9 + 2 + 1] ^= 0xFF  # the length of the entries of the first index after that chunk
+    (tmp_path / "index.mcap").write_bytes(bad)
+    read = read_log(tmp_path / "index.mcap")
+    assert keys(read) == set().union(*(k for *_, k in chunks))
+    (damage,) = read.report.damage
+    assert damage.offset == offset + length and damage.record == "message index" and damage.messages == 0
+    assert read.report.messages_lost == 0 and read.report.lost_exact
+
+
 def test_damage_where_the_channels_were_defined(log, tmp_path):
     """The first chunk defines the schemas and channels: a complete file takes them from its
     summary, so only that chunk's messages are lost; a cut file has no summary, so the

@@ -466,13 +466,13 @@ class LogScan:
             yield from self._walk()
             self._finish()
         finally:
-            self._mv.release()
             self._buf = self._mv = None
 
     def _walk(self):
         r, size = self.report, self._size
         pos, allowed = 8, _HEADER
         lost_to: Damage | None = None  # the damage that the message index records right after belong to
+        short: list[Damage] = []  # damages whose message index was damaged too: counted as a lower bound
         while True:
             if size - pos < 9:  # the end of the file, or a record header cut by it, before the footer
                 self._cut(pos, allowed)
@@ -486,10 +486,20 @@ class LogScan:
                     self._cut(pos, allowed)
                     return
                 (length,) = struct.unpack_from("<Q", self._buf, pos + 1)
-                holds_none = opcode in _READERS and opcode not in (Opcode.CHUNK, Opcode.MESSAGE) and nxt == pos + 9 + length
-                lost_to = Damage(pos, nxt - pos, _kind(opcode), str(bad), messages=0 if holds_none else None,
-                                 exact=holds_none, chunk=opcode == Opcode.CHUNK)
-                r.damage.append(lost_to)
+                own = nxt == pos + 9 + length  # the skip ends where the damaged record said it did
+                holds_none = opcode in _READERS and opcode not in (Opcode.CHUNK, Opcode.MESSAGE) and own
+                damage = Damage(pos, nxt - pos, _kind(opcode), str(bad), messages=0 if holds_none else None,
+                                exact=holds_none, chunk=opcode == Opcode.CHUNK)
+                r.damage.append(damage)
+                if not own:  # the skip may have taken index records with it: what the rest count is a lower bound
+                    short.append(damage)
+                if lost_to is not None:  # the message index of a skipped chunk is damaged too: it counts too few
+                    lost_to.exact = False
+                    short.append(lost_to)
+                    if opcode == Opcode.MESSAGE_INDEX:
+                        damage = lost_to  # the index records after this one still count that chunk's messages
+                # the message index records right after count its messages, if it was a chunk (or lost its opcode)
+                lost_to = damage if opcode == Opcode.CHUNK or opcode not in _READERS or damage is lost_to else None
                 allowed = _SUMMARY if self._buf[nxt] in _SUMMARY - _DATA else _DATA
                 pos = nxt
                 continue
@@ -499,7 +509,8 @@ class LogScan:
             if opcode == Opcode.MESSAGE_INDEX:
                 if lost_to is not None:  # the index of a chunk that was skipped: it counts what was lost
                     lost_to.messages = (lost_to.messages or 0) + len(record.records)
-                    lost_to.exact = lost_to.chunk = True
+                    lost_to.chunk = True
+                    lost_to.exact = not any(d is lost_to for d in short)
                 continue
             lost_to = None
             if opcode == Opcode.HEADER:
