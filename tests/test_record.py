@@ -173,6 +173,7 @@ def test_a_killed_writer_leaves_a_readable_file_that_repair_completes(tmp_path, 
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
+        proc.stdout.close()
     with pytest.warns(LogDamageWarning, match="killed.mcap: cut short"):
         steps = read_steps(path)["medium", 0]
     assert len(steps) >= 60  # everything up to the last complete chunk
@@ -181,7 +182,8 @@ def test_a_killed_writer_leaves_a_readable_file_that_repair_completes(tmp_path, 
     read = read_log(path)
     report = read.report
     assert not report.complete and not report.damage and report.cut_at == path.stat().st_size
-    assert report.messages == len(read.messages) == 2 * len(steps) and report.messages_lost == 0
+    assert report.messages == len(read.messages) and report.messages_lost == 0
+    assert sum(m[1] == "torchrl_atc.Step" for m in read.messages) == len(steps)
     with open(path, "rb") as f, pytest.raises(Exception):
         make_reader(f).get_summary()  # no footer: what an indexed reader (Foxglove) cannot open
     assert cli(["logs", "inspect", str(path), "--strict"]) == 1

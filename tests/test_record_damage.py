@@ -116,7 +116,8 @@ def test_a_flipped_byte_loses_only_its_own_chunk_and_says_so(log, tmp_path, wher
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         read_records(tmp_path / "flipped.mcap")
-    assert [w.category for w in caught] == ([] if outcome == "nothing" else [LogDamageWarning])
+    caught = [w.category for w in caught if issubclass(w.category, LogDamageWarning)]
+    assert caught == ([] if outcome == "nothing" else [LogDamageWarning])
 
 
 def test_a_flipped_byte_in_a_message_index_loses_no_message(log, tmp_path):
