@@ -71,7 +71,7 @@ def scanned(path):
 # opcode, length 8, start time 8, end time 8, uncompressed size 8, CRC 4, compression 4+4,
 # data length 8, data), and what that costs.
 FLIPS = {
-    "opcode": (0, "lost"),                       # an unknown record: skipped, and said
+    "opcode": (0, "mended"),                     # an unknown opcode, but a chunk's fields, CRC and all
     "length, low byte": (1, "mended"),           # the fields parse whole up to the next record
     "length, high byte": (6, "mended"),
     "start time": (9 + 2, "nothing"),            # covered by no CRC, used by no reader here
@@ -109,7 +109,7 @@ def test_a_flipped_byte_loses_only_its_own_chunk_and_says_so(log, tmp_path, wher
         assert report.messages_lost == 0
         if outcome == "mended":
             (damage,) = report.damage
-            assert damage.skipped == 0 and "declared length" in damage.reason
+            assert damage.skipped == 0 and damage.messages == 0 and "read whole" in damage.reason
         else:
             assert report.clean
     assert report.complete and read.metadata["policy"] == "speed_up"
@@ -181,6 +181,22 @@ def test_a_file_cut_anywhere_reads_up_to_its_cut(log, tmp_path):
         if not report.complete:
             assert report.cut_at is not None and "cut short" in report.headline()
     assert previous == len(set().union(*(k for *_, k in chunks)))
+
+
+def test_a_tail_of_zeros_is_a_cut_and_a_tail_of_garbage_is_damage(log, tmp_path):
+    """A crash can leave the space a file system gave the file unwritten (zeros): that is a cut,
+    nothing lost in it; other bytes that are no record are damage whose loss is unknown."""
+    path, data, chunks = log
+    offset, length, _ = chunks[5]
+    before = set().union(*(k for *_, k in chunks[:5]))
+    (tmp_path / "zeros.mcap").write_bytes(data[:offset] + bytes(3000))
+    read = read_log(tmp_path / "zeros.mcap")
+    assert keys(read) == before and not read.report.damage and read.report.cut_record == "zero bytes"
+    assert read.report.messages_lost == 0
+    (tmp_path / "garbage.mcap").write_bytes(data[:offset] + b"no record here " * 200)
+    read = read_log(tmp_path / "garbage.mcap")
+    assert keys(read) == before and read.report.damage and read.report.messages_lost is None
+    assert "an unknown number of messages lost" in read.report.headline()
 
 
 @pytest.mark.parametrize("content", [b"", b"\x89MCA", b"hello, this is a text file\n", b"\x89PNG\r\n\x1a\n" + bytes(64),

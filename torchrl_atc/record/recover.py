@@ -187,7 +187,8 @@ class LogReport:
         if self.cut_at is not None:
             parts.append(f"cut short at byte {self.cut_at:,} of {self.size:,}"
                          + (" after its data section" if self.cut_in_summary else "")
-                         + " (no footer: the writer did not close it)")
+                         + (" (inside its closing magic)" if self.cut_record == "closing magic"
+                            else " (no footer: the writer did not close it)"))
         skipped = [d for d in self.damage if d.skipped]
         if skipped:
             chunks = sum(d.chunk for d in skipped)
@@ -214,14 +215,19 @@ class LogReport:
                 f"byte {d.offset:,} (nothing skipped)"
             if d.messages is None:
                 lost = "messages lost: unknown"
+            elif d.exact:
+                lost = f"{d.messages:,} messages lost" + (" (counted by the message index after it)" if d.chunk else "")
+            elif d.chunk:
+                lost = f"at least {d.messages:,} messages lost (part of the message index after it is damaged too)"
             else:
-                lost = f"{'' if d.exact else '~'}{d.messages:,} messages lost" + (
-                    " (counted by the message index after it)" if d.exact and d.chunk else "" if d.exact
-                    else " (estimated from its size)")
+                lost = f"~{d.messages:,} messages lost (estimated from its size)"
             lines.append(f"damaged {d.record} at {where}: {d.reason}; {lost}")
         if self.cut_at is not None:
-            what = f"the file ends {self.cut_bytes:,} bytes into a {self.cut_record} record" if self.cut_record else \
-                "the file ends between two records"
+            what = "the file ends between two records" if not self.cut_record else \
+                f"the file ends with {self.cut_bytes:,} bytes that are no MCAP record" if self.cut_record == "unreadable" \
+                else f"the file ends with {self.cut_bytes:,} zero bytes, never written" if self.cut_record == "zero bytes" \
+                else f"the file ends {self.cut_bytes:,} bytes into its {self.cut_record}" \
+                if self.cut_record == "closing magic" else f"the file ends {self.cut_bytes:,} bytes into a {self.cut_record} record"
             lost = "" if not self.cut_bytes else (
                 "; messages in it: unknown" if self.cut_messages is None else
                 f"; ~{self.cut_messages:,} messages in it lost" if self.cut_messages else "; no messages in it")
@@ -295,12 +301,14 @@ class LogScan:
         self._summary_schemas: dict[int, Schema] = {}
         self._summary_channels: dict[int, Channel] = {}
         self._cut_declared: int | None = None
+        self._unknown: list[Damage] = []  # damages whose messages cannot be estimated
 
     # -- framing --------------------------------------------------------------------------
 
-    def _parse(self, pos: int, stop: int):
-        """The record at ``pos`` parsed from at most the bytes before ``stop``: (record, its end)."""
-        opcode = self._buf[pos]
+    def _parse(self, pos: int, stop: int, opcode: int | None = None):
+        """The record at ``pos`` parsed from at most the bytes before ``stop`` (as an ``opcode``
+        record, by default the one it says): (record, its end)."""
+        opcode = self._buf[pos] if opcode is None else opcode
         reader = _READERS.get(opcode)
         if reader is None:
             raise _Bad(f"{_kind(opcode)}, not an MCAP record")
@@ -334,10 +342,17 @@ class LogScan:
         return None
 
     def _record_at(self, pos: int, allowed: frozenset):
-        """(record, end, chunk records or None, note) of a valid record at ``pos``, or :class:`_Bad`.
-        ``note`` says when the record's declared length was wrong but its fields read whole."""
+        """(record, end, chunk records or None, opcode, note) of a valid record at ``pos``, or
+        :class:`_Bad`. ``note`` says when the record's declared length or opcode was wrong but
+        its fields read whole (``opcode`` is then what it was read as)."""
         buf, size = self._buf, self._size
         opcode = buf[pos]
+        if opcode not in _READERS and Opcode.CHUNK in allowed:
+            found = self._as_chunk(pos)
+            if found is not None:  # the opcode byte is the damage
+                record, end = found
+                return record, end, self._check(record, Opcode.CHUNK), Opcode.CHUNK, \
+                    f"its opcode (0x{opcode:02x}) is damaged, but its fields read whole as a chunk's, CRC and all"
         if opcode not in allowed:
             where = "before the data section" if allowed is _HEADER else \
                 "in the summary section" if allowed is _SUMMARY else "in the data section"
@@ -355,7 +370,7 @@ class LogScan:
             else:
                 inner = self._check(record, opcode)
                 if used == end or self._starts_record(end):
-                    return record, end, inner, None  # whole, or followed by padding the spec allows
+                    return record, end, inner, opcode, None  # whole, or followed by padding the spec allows
                 problem = f"its fields end {end - used:,} bytes before its declared length"
         if opcode == Opcode.MESSAGE:  # a message's data runs to its declared end: nothing to mend
             raise _Bad(problem)
@@ -366,7 +381,20 @@ class LogScan:
         if used == end or not self._starts_record(used):
             raise _Bad(problem)
         inner = self._check(record, opcode)
-        return record, used, inner, f"its declared length ({length:,}) is wrong, but its fields read whole ({used - pos - 9:,} bytes)"
+        return record, used, inner, opcode, f"its declared length ({length:,}) is wrong, but its fields read whole ({used - pos - 9:,} bytes)"
+
+    def _as_chunk(self, pos: int):
+        """(chunk, end) when the record at ``pos``, whatever its opcode, has a chunk's fields
+        exactly to its declared end, else None."""
+        (length,) = struct.unpack_from("<Q", self._buf, pos + 1)
+        end = pos + 9 + length
+        if end > self._size:
+            return None
+        try:
+            record, used = self._parse(pos, end, Opcode.CHUNK)
+        except _Bad:
+            return None
+        return (record, end) if used == end and record.compression in _COMPRESSIONS else None
 
     def _starts_record(self, p: int) -> bool:
         """Whether a whole valid record starts at ``p``, followed by the end of the file or the
@@ -475,21 +503,28 @@ class LogScan:
         short: list[Damage] = []  # damages whose message index was damaged too: counted as a lower bound
         while True:
             if size - pos < 9:  # the end of the file, or a record header cut by it, before the footer
+                if lost_to is not None:  # the index of a skipped chunk may go on past the cut
+                    short.append(lost_to)
+                    lost_to.exact = False
                 self._cut(pos, allowed)
                 return
             opcode = self._buf[pos]
             try:
-                record, end, inner, note = self._record_at(pos, allowed)
+                record, end, inner, opcode, note = self._record_at(pos, allowed)
             except _Bad as bad:
                 nxt = self._resync(pos)
                 if nxt is None:
+                    if lost_to is not None:  # cut inside the index of a skipped chunk: it counted too few
+                        short.append(lost_to)
+                        lost_to.exact = False
                     self._cut(pos, allowed)
                     return
                 (length,) = struct.unpack_from("<Q", self._buf, pos + 1)
                 own = nxt == pos + 9 + length  # the skip ends where the damaged record said it did
                 holds_none = opcode in _READERS and opcode not in (Opcode.CHUNK, Opcode.MESSAGE) and own
+                chunk = opcode == Opcode.CHUNK or opcode not in _READERS and self._as_chunk(pos) is not None
                 damage = Damage(pos, nxt - pos, _kind(opcode), str(bad), messages=0 if holds_none else None,
-                                exact=holds_none, chunk=opcode == Opcode.CHUNK)
+                                exact=holds_none, chunk=chunk)
                 r.damage.append(damage)
                 if not own:  # the skip may have taken index records with it: what the rest count is a lower bound
                     short.append(damage)
@@ -498,8 +533,8 @@ class LogScan:
                     short.append(lost_to)
                     if opcode == Opcode.MESSAGE_INDEX:
                         damage = lost_to  # the index records after this one still count that chunk's messages
-                # the message index records right after count its messages, if it was a chunk (or lost its opcode)
-                lost_to = damage if opcode == Opcode.CHUNK or opcode not in _READERS or damage is lost_to else None
+                # the message index records right after count its messages, if it was a chunk
+                lost_to = damage if chunk or damage is lost_to else None
                 allowed = _SUMMARY if self._buf[nxt] in _SUMMARY - _DATA else _DATA
                 pos = nxt
                 continue
@@ -566,11 +601,15 @@ class LogScan:
             return
         opcode = self._buf[pos] if pos < self._size else None
         r.cut_record = kind or (_kind(opcode) if opcode is not None else None)
-        if kind is None and not self._plausible(pos, _RESYNC | _HEADER):  # not the start of a record a writer was cut in: damage
-            r.cut_record = "unreadable"
+        if kind is None and not self._plausible(pos, _RESYNC | _HEADER):  # not a record a writer was cut in
+            r.cut_messages = 0
+            if not self._buf[pos:].strip(b"\0"):  # space a file system gave the file but nothing was written to
+                r.cut_record = "zero bytes"
+                return
+            r.cut_record = "unreadable"  # damage: what it held is unknown
             r.damage.append(Damage(pos, r.cut_bytes, _kind(opcode), "the bytes to the end of the file are no "
                                    "MCAP record", messages=None, chunk=False))
-            r.cut_messages = 0
+            self._unknown.append(r.damage[-1])
             return
         if opcode == Opcode.CHUNK and not r.cut_in_summary:
             declared = struct.unpack_from("<Q", self._buf, pos + 1)[0] if self._size - pos >= 9 else None
@@ -589,7 +628,7 @@ class LogScan:
         every whole chunk gives the rate; and of the partial chunk a cut file ends with."""
         r = self.report
         for d in r.damage:
-            if d.messages is None:
+            if d.messages is None and not any(d is u for u in self._unknown):
                 d.messages = self._estimate(d.skipped)
         if self._cut_declared is not None:
             r.cut_messages = self._estimate(self._cut_declared)
