@@ -76,7 +76,8 @@ FLIPS = {
     "length, high byte": (6, "mended"),
     "start time": (9 + 2, "nothing"),            # covered by no CRC, used by no reader here
     "uncompressed size": (9 + 16, "nothing"),    # zstd's frame has its own
-    "crc": (9 + 24, "lost"),
+    "crc": (9 + 24, "mended"),                   # one byte off the content's CRC: the field is the damage
+    "crc, two bytes": ((9 + 24, 9 + 25), "lost"),  # then the content cannot be told from the field
     "compression": (9 + 28 + 4 + 1, "lost"),
     "data length": (9 + 28 + 8 + 2, "lost"),
     "data, first byte": (9 + 28 + 8 + 8, "lost"),
@@ -86,14 +87,14 @@ FLIPS = {
 
 
 @pytest.mark.parametrize("where", list(FLIPS))
-def test_a_flipped_byte_loses_only_its_own_chunk_and_says_so(log, tmp_path, where):
+def test_a_flipped_byte_loses_at_most_its_own_chunk_and_says_so(log, tmp_path, where):
     path, data, chunks = log
     every = set().union(*(k for *_, k in chunks))
     offset, length, lost = chunks[len(chunks) // 2]
     at, outcome = FLIPS[where]
-    at = length // 2 if at is None else at % length
     bad = bytearray(data)
-    bad[offset + at] ^= 0xFF
+    for at in (length // 2,) if at is None else at if isinstance(at, tuple) else (at,):
+        bad[offset + at % length] ^= 0xFF
     (tmp_path / "flipped.mcap").write_bytes(bad)
     read = read_log(tmp_path / "flipped.mcap")
     report = read.report

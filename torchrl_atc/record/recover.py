@@ -68,6 +68,10 @@ _MAX_UNCOMPRESSED = 1 << 32
 _FOOTER_BYTES = 1 + 8 + 20
 
 
+def _notes(*notes: str | None) -> str | None:
+    return "; ".join(n for n in notes if n) or None
+
+
 def _kind(opcode: int) -> str:
     try:
         return Opcode(opcode).name.lower().replace("_", " ")
@@ -197,7 +201,7 @@ class LogReport:
                          + (f" ({chunks} chunk{'s' * (chunks != 1)})" if chunks else ""))
         mended = len(self.damage) - len(skipped)
         if mended:
-            parts.append(f"{mended} record{'s' * (mended != 1)} with a damaged length field, read whole")
+            parts.append(f"{mended} record{'s' * (mended != 1)} with a damaged length, opcode or CRC field, read whole")
         if self.orphans:
             parts.append(f"{self.orphans:,} messages on channels defined only in a damaged chunk")
         if self.undecodable:
@@ -302,6 +306,7 @@ class LogScan:
         self._summary_channels: dict[int, Channel] = {}
         self._cut_declared: int | None = None
         self._unknown: list[Damage] = []  # damages whose messages cannot be estimated
+        self._crc_note: str | None = None  # set by _check when a chunk's CRC field, not its content, is damaged
 
     # -- framing --------------------------------------------------------------------------
 
@@ -322,7 +327,9 @@ class LogScan:
         return record, pos + 9 + stream.count
 
     def _check(self, record, opcode: int):
-        """Raise :class:`_Bad` for a parsed record that cannot be sound; a chunk's records, CRC checked."""
+        """Raise :class:`_Bad` for a parsed record that cannot be sound; a chunk's records, CRC
+        checked (:attr:`_crc_note` then says whether its CRC field was the damage)."""
+        self._crc_note = None
         if opcode == Opcode.CHUNK:
             if record.compression not in _COMPRESSIONS:
                 raise _Bad(f"unknown compression {record.compression[:20]!r}")
@@ -330,8 +337,15 @@ class LogScan:
                 raise _Bad(f"implausible uncompressed size {record.uncompressed_size:,}")
             try:
                 return breakup_chunk(record, validate_crc=True)
-            except CRCValidationError:
-                raise _Bad("its CRC fails") from None
+            except CRCValidationError as exc:
+                # A damaged CRC field differs from the content's CRC in the damaged byte only; damaged
+                # content gives an unrelated CRC, which agrees with the stored one in three of its four
+                # bytes by chance once in 4 million. So one byte off: the field is the damage.
+                if sum(b != 0 for b in (exc.expected ^ exc.actual).to_bytes(4, "little")) != 1:
+                    raise _Bad("its CRC fails") from None
+                self._crc_note = (f"its CRC field is damaged (0x{exc.expected:08x}, one byte off the CRC of its "
+                                  f"content, 0x{exc.actual:08x}), its content read whole")
+                return breakup_chunk(record, validate_crc=False)
             except Exception as exc:  # the decompressor's or a record reader's error: the chunk is lost all the same
                 name = type(exc).__name__
                 raise _Bad(f"it does not decompress ({name})" if "zstd" in name.lower() or "lz4" in name.lower()
@@ -351,8 +365,9 @@ class LogScan:
             found = self._as_chunk(pos)
             if found is not None:  # the opcode byte is the damage
                 record, end = found
-                return record, end, self._check(record, Opcode.CHUNK), Opcode.CHUNK, \
-                    f"its opcode (0x{opcode:02x}) is damaged, but its fields read whole as a chunk's, CRC and all"
+                inner, crc = self._check(record, Opcode.CHUNK), self._crc_note
+                return record, end, inner, Opcode.CHUNK, _notes(
+                    f"its opcode (0x{opcode:02x}) is damaged, but its fields read whole as a chunk's", crc)
         if opcode not in allowed:
             where = "before the data section" if allowed is _HEADER else \
                 "in the summary section" if allowed is _SUMMARY else "in the data section"
@@ -368,9 +383,9 @@ class LogScan:
             except _Bad as bad:
                 problem = str(bad)
             else:
-                inner = self._check(record, opcode)
+                inner, crc = self._check(record, opcode), self._crc_note
                 if used == end or self._starts_record(end):
-                    return record, end, inner, opcode, None  # whole, or followed by padding the spec allows
+                    return record, end, inner, opcode, _notes(crc)  # whole, or followed by padding
                 problem = f"its fields end {end - used:,} bytes before its declared length"
         if opcode == Opcode.MESSAGE:  # a message's data runs to its declared end: nothing to mend
             raise _Bad(problem)
@@ -380,8 +395,8 @@ class LogScan:
             raise _Bad(problem) from None
         if used == end or not self._starts_record(used):
             raise _Bad(problem)
-        inner = self._check(record, opcode)
-        return record, used, inner, opcode, f"its declared length ({length:,}) is wrong, but its fields read whole ({used - pos - 9:,} bytes)"
+        inner, crc = self._check(record, opcode), self._crc_note
+        return record, used, inner, opcode, _notes(f"its declared length ({length:,}) is wrong, but its fields read whole ({used - pos - 9:,} bytes)", crc)
 
     def _as_chunk(self, pos: int):
         """(chunk, end) when the record at ``pos``, whatever its opcode, has a chunk's fields
