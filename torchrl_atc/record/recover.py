@@ -396,7 +396,8 @@ class LogScan:
         if used == end or not self._starts_record(used):
             raise _Bad(problem)
         inner, crc = self._check(record, opcode), self._crc_note
-        return record, used, inner, opcode, _notes(f"its declared length ({length:,}) is wrong, but its fields read whole ({used - pos - 9:,} bytes)", crc)
+        return record, used, inner, opcode, _notes(
+            f"its declared length ({length:,}) is wrong, but its fields read whole ({used - pos - 9:,} bytes)", crc)
 
     def _as_chunk(self, pos: int):
         """(chunk, end) when the record at ``pos``, whatever its opcode, has a chunk's fields
