@@ -258,9 +258,11 @@ def test_a_big_request_is_refused_before_anything_is_allocated(data_dir):
 
 @pytest.mark.parametrize("settings", [
     {"batch": 2},
-    {"batch": 1, "options": {"substep_s": 10.0, "n_neighbours": 16}},
-    {"batch": 1, "options": {"prediction_steps": 6, "prediction_samples_per_step": 5}, "lookahead": True},
-], ids=["default", "fine-substeps", "long-prediction"])
+    pytest.param({"batch": 1, "options": {"substep_s": 10.0, "n_neighbours": 16}}, marks=pytest.mark.slow),
+    pytest.param({"batch": 1, "options": {"prediction_steps": 6, "prediction_samples_per_step": 5}, "lookahead": True},
+                 marks=pytest.mark.slow),
+    {"batch": 1, "plan_horizon": 2},
+], ids=["default", "fine-substeps", "long-prediction", "planner"])
 def test_the_memory_estimate_bounds_the_measured_peak_of_a_whole_day(data_dir, settings):
     session = Session()
     layout = session.configure({"source": "elsa", "split": "test", **settings})

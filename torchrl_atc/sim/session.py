@@ -125,8 +125,9 @@ def estimate_bytes(cfg: SessionConfig, sim_config: SimConfig, n_flights: int, n_
     Measured on the ELSA day (tracemalloc peaks over whole days): a scenario costs about
     0.7 KB per flight of the day, and each slot ~12 KB at the defaults, most of it the
     predicted trajectories (~1 KB per predicted sample) and, with the planner, ~30 KB per
-    step of its horizon. The coefficients here are 1.2-2x those, and the default
-    configuration is estimated at about 4x its measured peak."""
+    step of its horizon. The coefficients here are 1.2-2x those: whole days of the ELSA day
+    peak at a fifth to a ninth of the estimate (the fixed 8 MiB dominates small batches),
+    at about half with the planner (tests/test_sessions.py checks the bound)."""
     samples = sim_config.prediction_steps * sim_config.prediction_samples_per_step
     per_slot = 1024 * (8 + 1.2 * samples + 0.1 * (sim_config.substeps + sim_config.n_neighbours)
                        + 40 * cfg.plan_horizon)
