@@ -43,6 +43,7 @@ def test_recipe_options_come_from_the_config_with_help_and_presets(capsys):
     assert "invalid int value: 'many'" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # about a minute each; the default suite must stay under 15 min on 2 cores
 def test_ablations_recipe_quick(tmp_path, data_dir):
     results = ablations.main(["--quick", "--only", "band", "--out", str(tmp_path)])
     narrow, wide = (results["settings"][s.name]["methods"] for s in ablations.QUESTIONS["band"])
@@ -61,6 +62,7 @@ def test_ablations_recipe_quick(tmp_path, data_dir):
         "band": ["low", "low, band ± 40 m/s"]}
 
 
+@pytest.mark.slow  # about a minute each; the default suite must stay under 15 min on 2 cores
 def test_learning_ablations_recipe_quick_pairs_each_variant_with_the_reference(tmp_path, data_dir):
     results = learning_ablations.main(["--quick", "--only", "kbsf_features", "--seeds", "0", "--out", str(tmp_path)])
     raw, compact = (results["questions"]["kbsf_features"][v.name] for v in learning_ablations.QUESTIONS["kbsf_features"][1])

@@ -442,3 +442,16 @@ def test_sources_outside_the_served_directories_are_refused_alike(tmp_path, synt
     with pytest.raises(PermissionError, match="may not name one"):
         session.configure({"source": "elsa", "data_dir": str(outside)})
     assert session.configure({"source": synthetic_day, "split": "test"})["slots"] >= 1
+
+
+@pytest.mark.parametrize("argv", [
+    ["recipes/ppo.py", "--reward", "extreme", "--source", "SYNTHETIC"],
+    ["-m", "torchrl_atc", "evaluate", "--episodes", "0"],
+], ids=["recipe-over-the-bridge", "cli"])
+def test_a_users_mistake_is_one_line_and_exit_status_2(argv, synthetic_day):
+    repo = Path(__file__).resolve().parents[1]
+    argv = [synthetic_day if a == "SYNTHETIC" else a for a in argv]
+    done = subprocess.run([sys.executable, *argv], cwd=repo, capture_output=True, text=True, timeout=300,
+                          env={k: v for k, v in os.environ.items() if k != "TORCHRL_ATC_TRACEBACK"})
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and ": error: " in lines[0], done.stderr[-2000:]
