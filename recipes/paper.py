@@ -67,12 +67,13 @@ def run(cfg: Config, command: str) -> dict:
     source = ensure_default_source(cfg.data_dir)
     print(f"traffic: {source}")
     out = Path(cfg.out)
+    training = {}
     for preset in cfg.presets:
         common = dict(source=source, reward=preset, runs=str(out), seed=cfg.seed)
-        kbsf.fit(kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})))
+        training[preset] = {"kbsf": kbsf.fit(kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})))}
         budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
         for method in PPO_METHODS:  # the ensemble last: it arbitrates between the KBSF and ppo runs
-            ppo.train(ppo.Config(method=method, **common, **budget))
+            training[preset][method] = ppo.train(ppo.Config(method=method, **common, **budget))
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
@@ -87,7 +88,7 @@ def run(cfg: Config, command: str) -> dict:
     print(f"{minutes:.1f} min; wrote {', '.join(str(p) for p in written)} and {out / 'rollouts.mcap'}")
     print(f"open {out / 'rollouts.mcap'} in Foxglove (Map panel, topic /{cfg.presets[0]}/traffic/0), or run "
           f"`torchrl-atc logs inspect {out / 'rollouts.mcap'}` / `torchrl-atc logs plot ...`")
-    return results
+    return results | {"training": training}  # each run's summary (its own summary.json holds it too)
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -35,15 +35,25 @@ def synthetic_day(tmp_path_factory) -> str:
 
 
 @pytest.fixture(scope="session")
-def trained(tmp_path_factory, data_dir):
-    """Quick runs of the recipes on the real day, laid out as they write logs/: kbsf/,
-    ppo/, ensemble/ (the runs folder, the summaries)."""
-    import kbsf
-    import ppo
+def paper_quick(tmp_path_factory, data_dir):
+    """The README's main command, ``recipes/paper.py --quick``, run once: (its out folder, its
+    results, what it printed). Its runs (kbsf/, ppo/, ddmarl/, ensemble/ of medium fuel) are
+    the quick runs every test of a trained method reads."""
+    import contextlib
+    import io
 
-    runs = tmp_path_factory.mktemp("runs")
-    quick = dict(runs=str(runs), source="elsa")
-    summaries = {"kbsf": kbsf.fit(kbsf.Config(**quick, **kbsf.QUICK))}
-    for method in ("ppo", "ensemble"):
-        summaries[method] = ppo.train(ppo.Config(method=method, **quick, **ppo.QUICK))
-    return runs, summaries
+    import paper
+
+    out = tmp_path_factory.mktemp("paper")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        results = paper.main(["--quick", "--out", str(out)])
+    return out, results, printed.getvalue()
+
+
+@pytest.fixture(scope="session")
+def trained(paper_quick):
+    """The quick runs, laid out as the recipes write logs/ (kbsf/, ppo/, ddmarl/, ensemble/),
+    and each run's summary by method."""
+    out, results, _ = paper_quick
+    return out, results["training"]["medium"]

@@ -28,6 +28,8 @@ def test_evaluate_scores_every_method_and_writes_table_json_figures(trained, tmp
     assert sum(row["share_of_aircraft_steps"] for row in by_situation.values()) == pytest.approx(1)
     overall = sum(row["share_of_aircraft_steps"] * row["kbsf"] for row in by_situation.values())
     assert overall == pytest.approx(shares["kbsf"])  # the situations split the same choices
+    for row in by_situation.values():
+        assert 0 < row["proposals_differ"] <= 1 and 0 <= row["kbsf_where_they_differ"] <= 1
     # hurrying all day costs fuel and wins back lateness; local search trades them step by step
     speed_up, baseline = table["speed_up"], table["baseline"]
     assert speed_up["terms_per_aircraft"]["fuel"] < baseline["terms_per_aircraft"]["fuel"] == 0.0

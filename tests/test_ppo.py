@@ -135,8 +135,8 @@ def test_training_logs_the_reward_of_each_training_day(trained):
     assert (steps[1:] >= steps[:-1]).all() and ((values < -300) & (values > -1000)).all()  # baseline days: about -650
 
 
-def test_quick_ddmarl_beats_random_on_validation(tmp_path, random_reward):
-    summary = ppo.train(ppo.Config(method="ddmarl", source="elsa", runs=str(tmp_path), **ppo.QUICK))
+def test_quick_ddmarl_beats_random_on_validation(trained, random_reward):
+    summary = trained[1]["ddmarl"]
     assert summary["method"] == "ddmarl"
     assert _validation(summary, "ddmarl") > random_reward + 0.04 * abs(random_reward)  # measured: about -656
 

@@ -76,8 +76,8 @@ def test_learning_ablations_recipe_quick_pairs_each_variant_with_the_reference(t
     assert "## kbsf_features" in (tmp_path / "results.md").read_text()
 
 
-def test_paper_recipe_quick_is_the_readme_main_command(tmp_path, capsys, data_dir):
-    results = paper.main(["--quick", "--out", str(tmp_path)])
+def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):
+    tmp_path, results, printed = paper_quick
     table = results["presets"]["medium"]
     assert list(table) == ["baseline", "speed_up", "slow_down", "local_search", "planner", "kbsf", "ppo", "ddmarl",
                            "ensemble"]
@@ -94,4 +94,4 @@ def test_paper_recipe_quick_is_the_readme_main_command(tmp_path, capsys, data_di
         assert (tmp_path / png).read_bytes()[:4] == b"\x89PNG"
     steps = read_steps(tmp_path / "rollouts.mcap")
     assert sorted(steps) == [("medium", s) for s in range(4)]
-    assert "logs inspect" in capsys.readouterr().out  # it says how to open the log
+    assert "logs inspect" in printed  # it says how to open the log

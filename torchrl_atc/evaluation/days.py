@@ -16,7 +16,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_atc.keys import (ACTION, EVENT_VALUES, EVENTS, LOCAL, LOCAL_FEATURES, MASK, N_ACTIONS, REWARD,
                               REWARD_TERM_VALUES, REWARD_TERMS)
-from torchrl_atc.modules.ensemble import ARBITER_ACTION, SUBPOLICIES
+from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, SUBPOLICIES
 from torchrl_atc.sim.prediction import MISS_CAP_M
 
 LATENESS = LOCAL_FEATURES.index("lateness_s")
@@ -38,6 +38,7 @@ class DayScores:
     aircraft_steps: torch.Tensor  # [B]
     lateness_s: torch.Tensor  # [B] late aircraft-steps' lateness at their decision instants (s)
     arbitration: torch.Tensor | None = None  # [B, len(SITUATIONS), len(SUBPOLICIES)] an ensemble's choices
+    arbitration_differ: torch.Tensor | None = None  # the same, only where its sub-policies' proposals differ
 
     def per_aircraft(self, n_flights: int) -> torch.Tensor:
         """[B] the paper's figure: reward per aircraft-agent."""
@@ -66,18 +67,22 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
     actions = torch.zeros(b, N_ACTIONS, dtype=torch.int64)
     aircraft_steps = torch.zeros(b, dtype=torch.int64)
     lateness = torch.zeros(b, dtype=torch.float64)
-    arbitration = None
+    arbitration = arbitration_differ = None
     while running.any():
         td = policy(td)
         mask = td.get(MASK) & running[:, None]
         if ARBITER_ACTION in td.keys(True):
             if arbitration is None:
                 arbitration = torch.zeros(b, len(SITUATIONS), len(SUBPOLICIES), dtype=torch.int64)
+                arbitration_differ = torch.zeros_like(arbitration)
             choice = td.get(ARBITER_ACTION)
             threatened = td.get(LOCAL)[..., _MISS] < MISS_CAP_M
+            differ = td.get(KBSF_ACTION) != td.get(DEEP_ACTION)  # only there does the choice matter
             for s, where in enumerate((~threatened, threatened)):
                 for a in range(len(SUBPOLICIES)):
-                    arbitration[:, s, a] += ((choice == a) & mask & where).sum(1)
+                    picked = (choice == a) & mask & where
+                    arbitration[:, s, a] += picked.sum(1)
+                    arbitration_differ[:, s, a] += (picked & differ).sum(1)
         chosen = torch.where(mask, td.get(ACTION), torch.full_like(mask, -1, dtype=torch.int64))
         for a in range(N_ACTIONS):
             actions[:, a] += (chosen == a).sum(1)
@@ -94,4 +99,5 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
         events += (nxt.get(EVENT_VALUES).double() * live[..., None]).sum(1)
         running &= ~nxt.get("done").reshape(-1)
         td = root
-    return DayScores(scenario, reward, terms, events, actions, aircraft_steps, lateness, arbitration)
+    return DayScores(scenario, reward, terms, events, actions, aircraft_steps, lateness, arbitration,
+                     arbitration_differ)

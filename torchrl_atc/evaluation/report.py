@@ -63,12 +63,16 @@ def markdown(results: dict, paper: dict | None = None) -> str:
                   for m, row in rows.items() if "arbitration_by_situation" in row}
     if arbitrated:
         lines += ["", "Where the ensemble uses which sub-policy: *threatened* aircraft-steps have a closest pass under "
-                  f"{MISS_CAP_M / 1000:.0f} km predicted along the flight plans, the others are *clear*.", "",
-                  "| fuel | method | situation | share of aircraft-steps | KBSF | deep MARL |", "|---|---|---|---|---|---|"]
+                  f"{MISS_CAP_M / 1000:.0f} km predicted along the flight plans, the others are *clear*. Its choice "
+                  "matters only where the two proposals differ: how often they do, and whom it follows there.", "",
+                  "| fuel | method | situation | share of aircraft-steps | KBSF | deep MARL | proposals differ "
+                  "| KBSF where they differ |", "|---|---|---|---|---|---|---|---|"]
         for (preset, method), situations in arbitrated.items():
             for name, row in situations.items():
+                differ = " | ".join(f"{row[k]:.2f}" if k in row else "–"  # results written before these columns
+                                    for k in ("proposals_differ", "kbsf_where_they_differ"))
                 lines.append(f"| {preset} | {method} | {name} | {row['share_of_aircraft_steps']:.2f} | {row['kbsf']:.2f} | "
-                             f"{row['deep_marl']:.2f} |")
+                             f"{row['deep_marl']:.2f} | {differ} |")
     return "\n".join(lines) + "\n"
 
 

@@ -33,11 +33,14 @@ def score(scores: DayScores, n_flights: int) -> dict:
     }
     if scores.arbitration is not None:
         counts = scores.arbitration.sum(0).double()  # [situations, sub-policies]
+        differ = scores.arbitration_differ.sum(0).double()
         out["arbitration"] = dict(zip(SUBPOLICIES, (counts.sum(0) / counts.sum()).tolist()))
         out["arbitration_by_situation"] = {
             situation: {"share_of_aircraft_steps": (row.sum() / counts.sum()).item(),
-                        **dict(zip(SUBPOLICIES, (row / row.sum().clamp_min(1)).tolist()))}
-            for situation, row in zip(SITUATIONS, counts)}
+                        **dict(zip(SUBPOLICIES, (row / row.sum().clamp_min(1)).tolist())),
+                        "proposals_differ": (d.sum() / row.sum().clamp_min(1)).item(),
+                        "kbsf_where_they_differ": (d[0] / d.sum().clamp_min(1)).item()}
+            for situation, row, d in zip(SITUATIONS, counts, differ)}
     return out
 
 
