@@ -30,30 +30,15 @@ from torchrl_atc.bridge.protocol import Message, VersionMismatch, decode, encode
 from torchrl_atc.bridge.server import Limits, Server
 from torchrl_atc.keys import KEEP
 from torchrl_atc.sim.session import Session
+
+from processes import exited, wait_until
+
 MAX_FRAME_MB = 1
 LIMIT = MAX_FRAME_MB * 2**20
 REPLY_TIMEOUT_MS = 10_000
 
 
 # --------------------------------------------------------------------- helpers
-def exited(pid: int) -> bool:
-    """Whether ``pid`` no longer runs (gone, or a zombie that its new parent has not reaped yet)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError, IndexError):
-        return True
-    return state in ("Z", "X")
-
-
-def wait_until(condition, timeout_s: float, poll_s: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(poll_s)
-    return condition()
-
-
 def frame_with(frame: bytes, *, version: int | None = None, kind: int | None = None) -> bytes:
     """``frame`` with its header's version or kind replaced."""
     b = bytearray(frame)

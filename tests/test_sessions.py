@@ -31,24 +31,9 @@ from torchrl_atc.sim.config import SimConfig
 from torchrl_atc.sim.session import MemoryLimitError, Session
 from torchrl_atc.sim.slots import SlotsExhaustedError
 
+from processes import exited, wait_until
+
 SECRET = "a-shared-secret-for-tests-only"
-
-
-def wait_until(condition, timeout_s: float, poll_s: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(poll_s)
-    return condition()
-
-
-def exited(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError, IndexError):
-        return True
-    return state in ("Z", "X")
 
 
 @pytest.fixture
