@@ -8,6 +8,7 @@ folder on ``sys.path``.
 """
 
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -32,6 +33,30 @@ def synthetic_day(tmp_path_factory) -> str:
     from synthetic import crossing_day, write_m1
 
     return write_m1(crossing_day(), tmp_path_factory.mktemp("day") / "crossing.dat")
+
+
+@pytest.fixture
+def standalone_server(tmp_path, synthetic_day):
+    """``start(url=None, *options, env=None) -> (url, process)``: a ``sim serve`` process that
+    serves the synthetic day's directory (a private ipc socket unless ``url``); each is
+    stopped at the end of the test. Its stderr is a pipe, for tests of its messages."""
+    procs = []
+
+    def start(url: str | None = None, *args: str, env: dict | None = None) -> tuple[str, subprocess.Popen]:
+        url = url or f"ipc://{tmp_path}/s{len(procs)}.sock"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, "--allow-dir",
+             str(Path(synthetic_day).parent), "--quiet", *args],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env or dict(os.environ))
+        procs.append(proc)
+        return url, proc
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        proc.stderr.close()
 
 
 @pytest.fixture(scope="session")

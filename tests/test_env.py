@@ -1,9 +1,6 @@
 """ATCEnv: specs on every backend, reproducibility, the slot layout, resets, TorchRL tooling."""
 
 import pickle
-import subprocess
-import sys
-from pathlib import Path
 import time
 from functools import partial
 
@@ -39,19 +36,9 @@ def spawn_env(synthetic_day):
     return partial(ATCEnv, synthetic_day, split="test", backend="spawn")
 
 
-@pytest.fixture
-def server_url(tmp_path, synthetic_day):
-    url = f"ipc://{tmp_path}/sim.sock"
-    proc = subprocess.Popen([sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url,
-                             "--allow-dir", str(Path(synthetic_day).parent)], stderr=subprocess.DEVNULL)
-    yield url
-    proc.terminate()
-    proc.wait(timeout=10)
-
-
 @pytest.mark.parametrize("backend", ["inproc", "spawn", "connect"])
 def test_specs_hold_on_every_backend(backend, request, make_env):
-    url = request.getfixturevalue("server_url") if backend == "connect" else None
+    url = request.getfixturevalue("standalone_server")()[0] if backend == "connect" else None
     env = make_env(backend=backend, url=url, num_scenarios=2)
     try:
         check_env_specs(env)

@@ -10,6 +10,7 @@ directories. Real processes on real sockets (ipc, and tcp on loopback only), eve
 
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -24,7 +25,7 @@ import numpy as np
 import pytest
 
 from torchrl_atc.bridge import protocol as P
-from torchrl_atc.bridge.client import SimClient
+from torchrl_atc.bridge.client import SimClient, spawn
 from torchrl_atc.bridge.server import Limits, Server, ServerFullError, UnknownSessionError
 from torchrl_atc.keys import KEEP, N_ACTIONS
 from torchrl_atc.sim.config import SimConfig
@@ -34,28 +35,6 @@ from torchrl_atc.sim.slots import SlotsExhaustedError
 from processes import exited, wait_until
 
 SECRET = "a-shared-secret-for-tests-only"
-
-
-@pytest.fixture
-def serve(tmp_path, synthetic_day):
-    """Starts standalone servers that serve the synthetic day's directory; stops them at the end."""
-    procs = []
-
-    def start(url: str | None = None, *args: str, env: dict | None = None) -> tuple[str, subprocess.Popen]:
-        url = url or f"ipc://{tmp_path}/s{len(procs)}.sock"
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, "--allow-dir",
-             str(Path(synthetic_day).parent), "--quiet", *args],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env or dict(os.environ))
-        procs.append(proc)
-        return url, proc
-
-    yield start
-    for proc in procs:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=10)
-        proc.stderr.close()
 
 
 def solo_rollout(settings: dict, seed: int, steps: int) -> list[dict]:
@@ -82,10 +61,10 @@ def same(a: list[dict], b: list[dict]) -> bool:
 
 
 # ------------------------------------------------------------ one session per client
-def test_clients_of_one_server_each_get_exactly_their_solo_rollout(serve, synthetic_day):
+def test_clients_of_one_server_each_get_exactly_their_solo_rollout(standalone_server, synthetic_day):
     """Three clients step in lockstep on one server; two of them with the very same settings."""
     settings = [{"source": synthetic_day, "split": "test", "batch": 2, "seed": s} for s in (0, 0, 3)]
-    url, _ = serve()
+    url, _ = standalone_server()
     clients = [SimClient(url, timeout_s=30.0, connect_timeout_s=60.0) for _ in settings]
     try:
         for client, s in zip(clients, settings):
@@ -129,9 +108,9 @@ def test_session_cap_memory_budget_idle_expiry_and_stale_ids(synthetic_day):
     assert "is not open on this server" in reply.meta["message"]
 
 
-def test_a_heavy_request_does_not_hold_up_another_clients_hello(serve, data_dir):
+def test_a_heavy_request_does_not_hold_up_another_clients_hello(standalone_server, data_dir):
     """Parsing the Europe day takes seconds; a HELLO meanwhile is answered at once."""
-    url, _ = serve()
+    url, _ = standalone_server()
     heavy, light = SimClient(url, timeout_s=120.0, connect_timeout_s=60.0), SimClient(url, timeout_s=10.0)
     done = threading.Event()
     try:
@@ -196,7 +175,7 @@ def nonsense_settings(source: str) -> list[tuple[dict, str]]:
     return cases
 
 
-def test_every_nonsense_configure_is_refused_and_names_its_field(synthetic_day, serve):
+def test_every_nonsense_configure_is_refused_and_names_its_field(synthetic_day, standalone_server):
     cases = nonsense_settings(synthetic_day)
     assert len(cases) >= 150
     silent = []
@@ -204,19 +183,18 @@ def test_every_nonsense_configure_is_refused_and_names_its_field(synthetic_day, 
         try:
             Session().configure(settings)
         except (ValueError, PermissionError, LookupError) as exc:
-            assert word.split(".")[-1] in str(exc).replace("SessionConfig.", "").replace("SimConfig.", "") or \
-                word in str(exc), f"{settings}: {exc}"
+            assert word in str(exc), f"{settings}: {exc}"
         else:
             silent.append(settings)
     assert silent == [], f"{len(silent)} of {len(cases)} nonsense settings ran silently: {silent[:3]}"
     # across the bridge: the same refusal, with the same built-in type
-    url, _ = serve()
+    url, _ = standalone_server()
     client = SimClient(url, timeout_s=30.0, connect_timeout_s=60.0)
     try:
         for settings, word in cases[::7]:
             with pytest.raises(ValueError) as info:
                 client.configure(settings)
-            assert isinstance(info.value, P.RemoteError) and word.split(".")[-1] in str(info.value), str(info.value)
+            assert isinstance(info.value, P.RemoteError) and word in str(info.value), str(info.value)
         assert client.session is None  # no refused CONFIGURE opened a session
     finally:
         client.close()
@@ -281,7 +259,7 @@ def test_a_failed_step_changes_nothing_and_the_next_one_succeeds(synthetic_day):
     assert same(drive(session, 0, 60, between=a_bad_step), solo)
 
 
-def test_running_out_of_slots_undoes_the_step_and_says_so(synthetic_day, serve):
+def test_running_out_of_slots_undoes_the_step_and_says_so(synthetic_day, standalone_server):
     settings = {"source": synthetic_day, "split": "test", "scenarios": [0], "slots": 2}
     session = Session()
     session.configure(settings)
@@ -300,7 +278,7 @@ def test_running_out_of_slots_undoes_the_step_and_says_so(synthetic_day, serve):
         session.step(keep)
     assert session.reset()["mask"].shape == (1, 2)  # and a RESET gives a fresh scenario
     # over the bridge: a RuntimeError that says where the session is
-    url, _ = serve()
+    url, _ = standalone_server()
     client = SimClient(url, timeout_s=30.0, connect_timeout_s=60.0)
     try:
         client.configure(settings)
@@ -352,13 +330,13 @@ def test_no_private_directory_outlives_ten_killed_parents():
                 os.kill(pid, signal.SIGKILL)
         for d in dirs:
             if d.parent == Path(tempfile.gettempdir()) and d.name.startswith("torchrl-atc-"):
-                d.exists() and [p.unlink() for p in d.iterdir()] and d.rmdir()
+                shutil.rmtree(d, ignore_errors=True)
 
 
 def test_a_server_survives_the_thread_that_spawned_it(synthetic_day):
     """Spawned servers are tied to the parent process, not to the thread that created them."""
     made = []
-    thread = threading.Thread(target=lambda: made.append(__import__("torchrl_atc.bridge").bridge.spawn(timeout_s=30.0)))
+    thread = threading.Thread(target=lambda: made.append(spawn(timeout_s=30.0)))
     thread.start()
     thread.join(timeout=120)
     client = made[0]
@@ -386,15 +364,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_tcp_needs_the_shared_secret_before_anything_else(serve, monkeypatch):
+def test_tcp_needs_the_shared_secret_before_anything_else(standalone_server, monkeypatch):
     url = f"tcp://127.0.0.1:{free_port()}"
     env = {k: v for k, v in os.environ.items() if not k.startswith("TORCHRL_ATC_SECRET")}
-    _, proc = serve(url, env=env)
+    _, proc = standalone_server(url, env=env)
     assert proc.wait(timeout=30) == 2
     lines = proc.stderr.read().decode().strip().splitlines()
     assert len(lines) == 1 and "needs a shared secret" in lines[0], lines
     url = f"tcp://127.0.0.1:{free_port()}"
-    serve(url, env=env | {"TORCHRL_ATC_SECRET": SECRET})
+    standalone_server(url, env=env | {"TORCHRL_ATC_SECRET": SECRET})
     monkeypatch.delenv("TORCHRL_ATC_SECRET", raising=False)
     monkeypatch.delenv("TORCHRL_ATC_SECRET_FILE", raising=False)
     with pytest.raises(PermissionError, match="needs its shared secret"):

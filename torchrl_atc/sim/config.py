@@ -20,6 +20,11 @@ import numpy as np
 from torchrl_atc.geodesy import FEET_M
 
 
+def is_whole(value) -> bool:
+    """Whether ``value`` is a whole number (numpy's included), and not a boolean."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
 def check_fields(obj, ranges: Mapping[str, tuple[float, float]]) -> None:
     """Check every scalar field of the dataclass ``obj`` against its annotation and ``ranges``.
 
@@ -39,7 +44,7 @@ def check_fields(obj, ranges: Mapping[str, tuple[float, float]]) -> None:
         if kind is bool:
             ok, what = is_bool, "true or false"
         elif kind is int:
-            ok, what = isinstance(value, numbers.Integral) and not is_bool, "a whole number"
+            ok, what = is_whole(value), "a whole number"
         elif kind is float:
             ok = isinstance(value, numbers.Real) and not is_bool and math.isfinite(value)
             what = "a finite number"

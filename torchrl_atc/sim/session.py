@@ -25,7 +25,6 @@ orders as in :mod:`torchrl_atc.keys`):
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -36,7 +35,7 @@ import numpy as np
 from torchrl_atc.data import ScenarioSet, default_source, load_source
 from torchrl_atc.data.sources import source_file
 from torchrl_atc.keys import EVENTS, GRID_SHAPE, KEEP, LOCAL_FEATURES, N_ACTIONS, NEIGHBOUR_FEATURES, REWARD_TERMS
-from torchrl_atc.sim.config import SimConfig, check_fields
+from torchrl_atc.sim.config import SimConfig, check_fields, is_whole
 from torchrl_atc.sim.planning import plan
 from torchrl_atc.sim.simulator import Simulator
 from torchrl_atc.sim.slots import SlotMap, SlotsExhaustedError, slots_needed
@@ -81,11 +80,11 @@ class SessionConfig:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, str) and 0 < len(value) <= 4096):
                 raise ValueError(f"SessionConfig.{name} must be a non-empty string or null, got {value!r:.80}")
-        if self.slots is not None and not (_whole(self.slots) and 1 <= self.slots <= MAX_SLOTS):
+        if self.slots is not None and not (is_whole(self.slots) and 1 <= self.slots <= MAX_SLOTS):
             raise ValueError(f"slots must be a whole number from 1 to {MAX_SLOTS} (or null for enough), "
                              f"got {self.slots!r}")
         if self.scenarios is not None:
-            if not isinstance(self.scenarios, (list, tuple)) or not all(_whole(i) for i in self.scenarios):
+            if not isinstance(self.scenarios, (list, tuple)) or not all(is_whole(i) for i in self.scenarios):
                 raise ValueError(f"scenarios must be a list of whole numbers (indices into the split), "
                                  f"got {self.scenarios!r:.80}")
             if len(set(self.scenarios)) != len(self.scenarios):
@@ -113,10 +112,6 @@ class SessionConfig:
         if bad:
             raise ValueError(f"unknown simulator options {sorted(bad)}; known: {sorted(known)}")
         return replace(SimConfig(), **self.options).with_reward(self.reward)
-
-
-def _whole(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
 
 
 def estimate_bytes(cfg: SessionConfig, sim_config: SimConfig, n_flights: int, n_slots: int) -> int:
@@ -213,8 +208,9 @@ class Session:
     def seed(self, seed: int) -> None:
         """Restart the seeded order in which scenarios of the pool are drawn."""
         self._require_config()
-        if not _whole(seed) or not 0 <= seed < 2**63:
-            raise ValueError(f"seed must be a whole number from 0 to 2**63 - 1, got {seed!r}")
+        lo, hi = SESSION_RANGES["seed"]
+        if not is_whole(seed) or not lo <= seed <= hi:
+            raise ValueError(f"seed must be a whole number from {lo} to {hi}, got {seed!r}")
         self._rng = np.random.default_rng(int(seed))
         self._queue: list[int] = []
 
