@@ -12,7 +12,7 @@ from torchrl.envs.utils import check_env_specs
 
 from torchrl_atc.bridge import RemoteError, ServerUnavailable
 from torchrl_atc.envs import ATCEnv
-from torchrl_atc.keys import EVENTS, GROUP, LOCAL_FEATURES, MASK, REWARD_TERMS, SPEED_UP
+from torchrl_atc.keys import EVENT_VALUES, EVENTS, GROUP, LOCAL_FEATURES, MASK, REWARD_TERM_VALUES, REWARD_TERMS, SPEED_UP
 from torchrl_atc.sim.slots import SlotsExhaustedError
 
 A = GROUP
@@ -126,15 +126,66 @@ def test_partial_reset_restarts_only_the_chosen_scenario(make_env):
 
 
 def test_horizon_cap_truncates_and_auto_reset_starts_a_new_day(make_env):
-    env = make_env(sim_options={"max_steps": 3})
+    env = make_env(max_steps=3)
+    assert env.max_steps == 3
     td = env.reset()
     for _ in range(3):
         out, td = env.step_and_maybe_reset(td.update(env.full_action_spec.rand()))
     assert out["next", "truncated"].all() and out["next", "done"].all() and not out["next", "terminated"].any()
-    seated = out[A, "mask"]
-    assert out["next", A, "done"].squeeze(-1)[seated].all()  # every aircraft's episode ends there
-    assert not out["next", A, "terminated"].squeeze(-1)[seated].all()
+    seated, nxt = out[A, "mask"], out["next", A]
+    assert nxt["done"].squeeze(-1)[seated].all()  # every aircraft's episode ends there
+    assert torch.equal(nxt["truncated"].squeeze(-1), seated)  # cut off in flight: truncated...
+    assert not nxt["terminated"].any()  # ...not terminated (none of them left)
     assert not td["done"].any()  # auto-reset
+    env.close()
+
+
+def test_multi_agent_conventions_of_vmas_and_pettingzoo(make_env):
+    env = make_env(num_scenarios=2)
+    assert env.group_map == {A: [f"{A}_{i}" for i in range(env.n_agents)]} and env.n_agents == env.n_slots
+    td = env.rollout(40, break_when_any_done=False)
+    nxt = td["next", A]
+    # the flat observation is local, neighbours and grids, in that order
+    parts = torch.cat([nxt["local"], nxt["neighbours"].flatten(-2), nxt["grids"].flatten(-3)], -1)
+    assert torch.equal(nxt["observation"], parts) and parts.abs().sum() > 0
+    assert env.observation_spec[A, "observation"].shape == (2, env.n_agents, parts.shape[-1])
+    # what happened sits under ("aircraft", "info"): generic loggers find it
+    assert set(env.observation_spec[A, "info"].keys()) == {"reward_terms", "events"}
+    terms = nxt["info", "reward_terms"].sum(-1, keepdim=True)
+    assert torch.allclose(terms, nxt["reward"], atol=1e-4) and nxt["reward"].abs().sum() > 0
+    assert {(A, "done"), (A, "terminated"), (A, "truncated")} <= set(env.done_keys)
+    env.close()
+
+
+def test_the_slot_count_is_the_same_for_every_split_and_pool(make_env):
+    from torchrl.modules import MultiAgentMLP
+
+    envs = [make_env(split=split) for split in ("train", "validation", "test")] + [make_env(scenarios=[0])]
+    assert len({env.n_agents for env in envs}) == 1
+    dim = envs[0].observation_spec[A, "observation"].shape[-1]
+    net = MultiAgentMLP(dim, 3, n_agents=envs[0].n_agents, centralized=False, share_params=True)
+    for env in envs:  # a network built on train's layout reads every split
+        assert net(env.reset()[A, "observation"]).shape == (1, env.n_agents, 3)
+        env.close()
+
+
+def test_aircraft_return_starts_again_with_each_aircraft(make_env):
+    from collections import defaultdict
+
+    from torchrl_atc.envs.transforms import AircraftReturn, aircraft_returns
+
+    env = TransformedEnv(make_env(num_scenarios=2), AircraftReturn())
+    check_env_specs(env)
+    td = _rollout(env, steps=200)  # slots are reused by several aircraft
+    day = td["next", "done"].squeeze(-1).long().cumsum(1) - td["next", "done"].squeeze(-1).long()  # [B, T]
+    by_hand = defaultdict(float)  # (row, day, flight) -> the sum of its rewards
+    for b, t, slot in td[A, "mask"].nonzero().tolist():
+        by_hand[b, int(day[b, t]), int(td[A, "flight"][b, t, slot])] += float(td["next", A, "reward"][b, t, slot])
+    ended = td["next", A, "done"].squeeze(-1) & td[A, "mask"]
+    returns, where = aircraft_returns(td), ended.nonzero()
+    assert len(returns) > 2 * env.n_agents  # more aircraft than slots ended: slots were reused
+    for ret, (b, t, slot) in zip(returns.tolist(), where.tolist()):
+        assert ret == pytest.approx(by_hand[b, int(day[b, t]), int(td[A, "flight"][b, t, slot])], rel=1e-4, abs=1e-3)
     env.close()
 
 
@@ -234,8 +285,8 @@ def test_reward_weights_of_ones_own_cross_the_bridge_and_events_stay_unweighted(
         policy = ConstantAction(SPEED_UP)  # every aircraft speeds up: a fuel cost at every step
         for _ in range(80):
             td = env.step(policy(td))
-            terms.append(td["next", A, "reward_terms"][td[MASK]].double().sum(0))
-            events.append(td["next", A, "events"][td[MASK]].double().sum(0))
+            terms.append(td["next", *REWARD_TERM_VALUES][td[MASK]].double().sum(0))
+            events.append(td["next", *EVENT_VALUES][td[MASK]].double().sum(0))
             td = td["next"]
         env.close()
         return torch.stack(terms).sum(0), torch.stack(events).sum(0)

@@ -80,10 +80,13 @@ LOOKAHEAD = (GROUP, "lookahead")  # [..., N_ACTIONS] global next-step reward per
 PLAN = (GROUP, "plan")  # the receding-horizon planner's action
 ACTION = (GROUP, "action")
 REWARD = (GROUP, "reward")  # [..., 1]
-REWARD_TERM_VALUES = (GROUP, "reward_terms")  # [..., len(REWARD_TERMS)], weighted
-EVENT_VALUES = (GROUP, "events")  # [..., len(EVENTS)], unweighted
+INFO = (GROUP, "info")  # what happened, for loggers and evaluation; policies do not read it
+REWARD_TERM_VALUES = (*INFO, "reward_terms")  # [..., len(REWARD_TERMS)], weighted
+EVENT_VALUES = (*INFO, "events")  # [..., len(EVENTS)], unweighted
 DONE = (GROUP, "done")
-TERMINATED = (GROUP, "terminated")
-OBSERVATION = (GROUP, "observation")  # the flat vector that deep policies read
+TERMINATED = (GROUP, "terminated")  # the aircraft left the airspace
+TRUNCATED = (GROUP, "truncated")  # the horizon cap ended its scenario while it flew
+OBSERVATION = (GROUP, "observation")  # the flat vector that deep policies read: local, neighbours, grids
+EPISODE_REWARD = (GROUP, "episode_reward")  # envs.transforms.AircraftReturn: the return so far of the slot's aircraft
 
 LOCAL_SIZE, NEIGHBOUR_SIZE = len(LOCAL_FEATURES), len(NEIGHBOUR_FEATURES)

@@ -1,25 +1,39 @@
 """``ATCEnv``: the air traffic simulator as a multi-agent TorchRL environment.
 
-Layout, by TorchRL's multi-agent conventions (B = ``num_scenarios``, S = slots, N observed
-neighbours; names and orders in :mod:`torchrl_atc.keys`)::
+Layout, by TorchRL's multi-agent conventions (the VMAS / PettingZoo wrappers'): one group,
+``"aircraft"``, of ``n_agents`` slots (``group_map``). B = ``num_scenarios``, S = slots,
+N observed neighbours; names and orders in :mod:`torchrl_atc.keys`::
 
+    ("aircraft", "observation")  [B, S, L+N·K+18] local, neighbours and grids, flattened in
+                                                 that order: what a deep policy reads
     ("aircraft", "local")        [B, S, L]       own state (keys.LOCAL_FEATURES), SI units
     ("aircraft", "neighbours")   [B, S, N, K]    N nearest (keys.NEIGHBOUR_FEATURES)
     ("aircraft", "grids")        [B, S, 2, 3, 3] aircraft counts, coarse and fine geohash grids
     ("aircraft", "mask")         [B, S]          True where a slot holds an airborne aircraft
     ("aircraft", "flight")       [B, S]          the slot's flight index in the day, -1 if empty
+    ("aircraft", "info", "reward_terms") [B, S, 4] the reward's terms, weighted (keys.REWARD_TERMS)
+    ("aircraft", "info", "events")       [B, S, 4] what they weigh, unweighted (keys.EVENTS):
+                                                 lost separation, congested, km late, (v − v0)²
     ("aircraft", "action")       [B, S]          0 slow down, 1 keep, 2 speed up (keys.ACTIONS)
     ("aircraft", "reward")       [B, S, 1]       the slot's aircraft's reward for the step
-    ("aircraft", "reward_terms") [B, S, 4]       the reward's terms, weighted (keys.REWARD_TERMS)
-    ("aircraft", "events")       [B, S, 4]       what they weigh, unweighted (keys.EVENTS):
-                                                 lost separation, congested, km late, (v − v0)²
-    ("aircraft", "done"/"terminated") [B, S, 1]  the aircraft left (done also at the horizon)
+    ("aircraft", "done"/"terminated"/"truncated") [B, S, 1]  the aircraft left / the horizon
+                                                 cap ended its scenario while it flew
     "done"/"terminated"/"truncated"   [B, 1]     the scenario's day is over / capped
     "scenario" [B], "time_s" [B, 1]              which scenario of the split, its clock
 
-A slot keeps its aircraft from entry to exit and never carries two aircraft in one
-transition. Padded slots hold zeros. Finished scenarios are reset one by one (TorchRL's
-partial reset), each drawing the next scenario of the split in a seeded order.
+**Slots.** A slot keeps its aircraft from entry to exit and never carries two aircraft in one
+transition; padded slots hold zeros. The slot count depends on the day and the simulator
+settings only, not on the split or the scenarios asked for: a ``MultiAgentMLP`` built on
+train fits validation and test. Per-slot sums over an episode mix the slot's successive
+aircraft: :class:`~torchrl_atc.envs.transforms.AircraftReturn` is the per-aircraft return.
+
+**Horizon.** An episode is one day, from the first entry to the last exit: about 340 steps
+of 240 s on the ELSA day. ``max_steps`` caps it (default 360 steps, 24 h at 240 s); a capped
+scenario is ``truncated``, and so is every aircraft then in the air. A recipe that collects
+100 steps per batch sees no episode end unless it passes ``max_steps=100``.
+
+Finished scenarios are reset one by one (TorchRL's partial reset), each drawing the next
+scenario of the split in a seeded order.
 
 Backends: ``"spawn"`` starts a private simulator server process (ipc) and talks to it over
 NNG; ``"connect"`` talks to a running ``torchrl-atc sim serve`` at ``url``; ``"inproc"``
@@ -77,7 +91,10 @@ class ATCEnv(EnvBase):
         backend: ``spawn`` (default), ``connect`` or ``inproc``.
         url: server address for ``connect``; for ``spawn``, where the child listens.
         seed: seed of the order in which scenarios are drawn.
-        slots: slots per scenario (default: enough for every scenario of the pool).
+        slots: slots per scenario (default: enough for every scenario of every split of
+            the day, the same for train, validation and test).
+        max_steps: the horizon cap in steps (default: the simulator's, 360); a shortcut for
+            ``sim_options={"max_steps": ...}``.
         sim_options: :class:`~torchrl_atc.sim.SimConfig` fields to override.
         lookahead: also observe ("aircraft", "lookahead") [B, S, 3], each slot's global
             next-step reward for its three actions with the others keeping their speed
@@ -104,6 +121,7 @@ class ATCEnv(EnvBase):
         url: str | None = None,
         seed: int = 0,
         slots: int | None = None,
+        max_steps: int | None = None,
         sim_options: dict | None = None,
         lookahead: bool = False,
         plan_horizon: int = 0,
@@ -122,7 +140,7 @@ class ATCEnv(EnvBase):
             reward=reward,
             seed=int(seed),
             slots=slots,
-            options=dict(sim_options or {}),
+            options=dict(sim_options or {}) | ({} if max_steps is None else {"max_steps": max_steps}),
             lookahead=bool(lookahead),
             plan_horizon=int(plan_horizon),
             plan_coordinated=bool(plan_coordinated),
@@ -135,7 +153,9 @@ class ATCEnv(EnvBase):
         except Exception:
             self._close_session()
             raise
-        self.n_slots = self.layout["slots"]
+        self.n_slots = self.n_agents = self.layout["slots"]
+        self.group_map = {GROUP: [f"{GROUP}_{i}" for i in range(self.n_agents)]}
+        self.max_steps = self.layout["sim_config"]["max_steps"]
         self._last: TensorDictBase | None = None
         self._make_specs()
 
@@ -146,14 +166,20 @@ class ATCEnv(EnvBase):
         n_nb = layout["n_neighbours"]
         n_local, n_nb_feat = len(layout["local_features"]), len(layout["neighbour_features"])
         flag = dict(n=2, dtype=torch.bool, device=self.device)
+        n_grid = int(np.prod(layout["grid_shape"]))
         group = Composite(
+            observation=Unbounded((b, s, n_local + n_nb * n_nb_feat + n_grid), device=self.device),
             local=Unbounded((b, s, n_local), device=self.device),
             neighbours=Unbounded((b, s, n_nb, n_nb_feat), device=self.device),
             grids=Unbounded((b, s, *layout["grid_shape"]), device=self.device),
             mask=Categorical(shape=(b, s), **flag),
             flight=Unbounded((b, s), dtype=torch.int64, device=self.device),
-            reward_terms=Unbounded((b, s, len(layout["reward_terms"])), device=self.device),
-            events=Unbounded((b, s, len(layout["events"])), device=self.device),
+            info=Composite(
+                reward_terms=Unbounded((b, s, len(layout["reward_terms"])), device=self.device),
+                events=Unbounded((b, s, len(layout["events"])), device=self.device),
+                shape=(b, s),
+                device=self.device,
+            ),
             shape=(b, s),
             device=self.device,
         )
@@ -184,6 +210,7 @@ class ATCEnv(EnvBase):
                 GROUP: Composite(
                     done=Categorical(shape=(b, s, 1), **flag),
                     terminated=Categorical(shape=(b, s, 1), **flag),
+                    truncated=Categorical(shape=(b, s, 1), **flag),
                     shape=(b, s),
                 ),
             },
@@ -225,28 +252,34 @@ class ATCEnv(EnvBase):
         def t(name):
             return torch.from_numpy(out[name]).to(self.device)
 
+        local, neighbours, grids = t("local"), t("neighbours"), t("grids")
         group = {
-            "local": t("local"),
-            "neighbours": t("neighbours"),
-            "grids": t("grids"),
+            "observation": torch.cat([local, neighbours.flatten(-2), grids.flatten(-3)], dim=-1),
+            "local": local,
+            "neighbours": neighbours,
+            "grids": grids,
             "mask": t("mask"),
             "flight": t("flight"),
         }
         if step:
+            done, terminated = t("agent_done").unsqueeze(-1), t("agent_terminated").unsqueeze(-1)
             group.update(
                 reward=t("reward").unsqueeze(-1),
-                reward_terms=t("reward_terms"),
-                events=t("events"),
-                done=t("agent_done").unsqueeze(-1),
-                terminated=t("agent_terminated").unsqueeze(-1),
+                info={"reward_terms": t("reward_terms"), "events": t("events")},
+                done=done,
+                terminated=terminated,
+                truncated=done & ~terminated,
             )
         else:
             no_done = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)
             group.update(
-                reward_terms=torch.zeros(b, s, len(self.layout["reward_terms"]), device=self.device),
-                events=torch.zeros(b, s, len(self.layout["events"]), device=self.device),
+                info={
+                    "reward_terms": torch.zeros(b, s, len(self.layout["reward_terms"]), device=self.device),
+                    "events": torch.zeros(b, s, len(self.layout["events"]), device=self.device),
+                },
                 done=no_done,
                 terminated=no_done.clone(),
+                truncated=no_done.clone(),
             )
         if self.with_lookahead:
             group["lookahead"] = t("lookahead")
@@ -268,7 +301,8 @@ class ATCEnv(EnvBase):
     def _no_agent_done(self) -> TensorDict:
         b, s = self.batch_size[0], self.n_slots
         zeros = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)
-        return TensorDict({GROUP: {"done": zeros, "terminated": zeros.clone()}}, batch_size=(b,))
+        return TensorDict({GROUP: {"done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone()}},
+                          batch_size=(b,))
 
     def __reduce__(self):
         raise TypeError(

@@ -5,17 +5,21 @@
 own ``FlattenObservation`` and ``CatTensors`` (the original keys stay, for KBSF and logs).
 :func:`masked_observation_norm` is TorchRL's ``ObservationNorm`` with its statistics taken
 over real aircraft only: padded slots hold zeros and would drag a plain running mean/std
-towards them.
+towards them. :class:`AircraftReturn` is TorchRL's ``RewardSum`` per aircraft: a slot's sum
+starts again from zero when the slot changes aircraft, and :func:`aircraft_returns` picks each
+finished aircraft's return out of a rollout.
 """
 
 from __future__ import annotations
 
 import torch
 from torchrl.data import Unbounded
-from torchrl.envs import CatTensors, Compose, EnvBase, ExcludeTransform, FlattenObservation, ObservationNorm
+from tensordict import TensorDictBase
+from torchrl.envs import CatTensors, Compose, EnvBase, ExcludeTransform, FlattenObservation, ObservationNorm, RewardSum
 from torchrl.envs.transforms import ObservationTransform
 
-from torchrl_atc.keys import GRID_COUNTS, GROUP, LOCAL, LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS, OBSERVATION
+from torchrl_atc.keys import (DONE, EPISODE_REWARD, GRID_COUNTS, GROUP, LOCAL, LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES,
+                              NEIGHBOURS, OBSERVATION, REWARD)
 
 
 class SelectFeatures(ObservationTransform):
@@ -77,3 +81,33 @@ def masked_observation_norm(env: EnvBase, steps: int = 200, key=OBSERVATION, see
     x = data.get(key)[data.get(MASK)]
     loc, scale = x.mean(0), x.std(0).clamp_min(1e-6)
     return ObservationNorm(loc=loc, scale=scale, in_keys=[key], out_keys=[out_key or key], standard_normal=True)
+
+
+class AircraftReturn(RewardSum):
+    """``("aircraft", "episode_reward")`` [B, S, 1]: the return so far of the aircraft in each
+    slot, from its entry.
+
+    TorchRL's ``RewardSum`` sums per slot, across the slot's successive aircraft. Here a slot's
+    sum is kept only while the slot holds an aircraft: a slot is always empty for at least one
+    step between two aircraft (the slot map frees a leaver's slot at the next observation), so
+    every aircraft starts from zero, and the value at its exit transition is its whole return.
+    Scenarios that restart (root ``"_reset"``) start from zero too.
+    """
+
+    def __init__(self, in_key=REWARD, out_key=EPISODE_REWARD):
+        super().__init__(in_keys=[in_key], out_keys=[out_key], reset_keys=["_reset"])
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        (in_key,), (out_key,) = self.in_keys, self.out_keys
+        reward = next_tensordict.get(in_key)
+        held = tensordict.get(MASK).unsqueeze(-1)  # the slot's aircraft flew this transition
+        previous = tensordict.get(out_key, torch.zeros_like(reward))
+        next_tensordict.set(out_key, torch.where(held, previous + reward, torch.zeros_like(reward)))
+        return next_tensordict
+
+
+def aircraft_returns(rollout: TensorDictBase, key=EPISODE_REWARD) -> torch.Tensor:
+    """[n] the return of every aircraft that left (or was cut off by the horizon) in a rollout
+    of an env with :class:`AircraftReturn`: the reward per aircraft is its mean."""
+    ended = rollout.get(("next", *DONE)).squeeze(-1) & rollout.get(MASK)
+    return rollout.get(("next", *key)).squeeze(-1)[ended]

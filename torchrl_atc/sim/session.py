@@ -34,6 +34,7 @@ import numpy as np
 
 from torchrl_atc.data import ScenarioSet, default_source, load_source
 from torchrl_atc.data.sources import source_file
+from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.keys import EVENTS, GRID_SHAPE, KEEP, LOCAL_FEATURES, N_ACTIONS, NEIGHBOUR_FEATURES, REWARD_TERMS
 from torchrl_atc.sim.config import SimConfig, check_fields, is_whole
 from torchrl_atc.sim.planning import plan
@@ -68,7 +69,7 @@ class SessionConfig:
     batch: int = 1  # scenarios stepped at once
     reward: str | dict = "medium"  # a REWARD_PRESETS name, or RewardWeights fields
     seed: int = 0  # order in which scenarios are drawn
-    slots: int | None = None  # default: enough for every scenario of the pool
+    slots: int | None = None  # default: enough for every scenario of every split of the day
     options: dict = field(default_factory=dict)  # SimConfig fields to override
     lookahead: bool = False  # every reset/step reply also carries the look-ahead
     plan_horizon: int = 0  # > 0: every reset/step reply also carries the planner's actions (sim.planning)
@@ -173,9 +174,9 @@ class Session:
         if len(pool) == 0 or pool.min() < 0 or pool.max() >= len(scenarios):
             raise ValueError(f"scenarios must be indices into the {cfg.split!r} split (0..{len(scenarios) - 1})")
         sim = Simulator(plans, sim_config)
-        n_slots = cfg.slots or self._slots_for(sim, scenarios, pool)
+        n_slots = cfg.slots or self._slots_for(sim, plans)
         if n_slots > MAX_SLOTS:
-            raise ValueError(f"the pool needs {n_slots} slots, more than the limit of {MAX_SLOTS}")
+            raise ValueError(f"the day needs {n_slots} slots, more than the limit of {MAX_SLOTS}")
         need = estimate_bytes(cfg, sim_config, plans.n_flights, n_slots)
         if self.max_bytes is not None and need > self.max_bytes:
             raise MemoryLimitError(
@@ -328,13 +329,18 @@ class Session:
             raise PermissionError(f"source {source!r} is outside the data directories this server serves "
                                   f"(a server started with --allow-dir DIR also serves DIR)")
 
-    def _slots_for(self, sim: Simulator, scenarios: ScenarioSet, pool: np.ndarray, chunk: int = 64) -> int:
-        """:func:`slots_needed` over the pool, a few scenarios at a time (bounded memory)."""
+    def _slots_for(self, sim: Simulator, plans, chunk: int = 64) -> int:
+        """:func:`slots_needed` over every scenario of every split of the day, a few
+        scenarios at a time (bounded memory): the slot count depends on the day and the
+        simulator settings only, so a policy built for train's layout also fits validation
+        and test (a ``MultiAgentMLP`` has one input per slot)."""
         r, cfg = sim.routes, sim.config
         return max(
-            slots_needed(r.sched_first_s, r.sched_last_s, r.mean_speed_mps, scenarios.shifts_batch(pool[i:i + chunk]),
+            slots_needed(r.sched_first_s, r.sched_last_s, r.mean_speed_mps,
+                         scenarios.shifts_batch(np.arange(i, min(i + chunk, len(scenarios)))),
                          cfg.step_s, cfg.max_speed_offset_mps)
-            for i in range(0, len(pool), chunk)
+            for scenarios in (ScenarioSet.of_split(plans, split) for split in SPLITS)
+            for i in range(0, len(scenarios), chunk)
         )
 
     def _require_config(self) -> None:
