@@ -1,6 +1,7 @@
 """MCAP rollout logs: round trip, Foxglove's schemas, presets on their own topics, a killed
 writer, inspect and plot."""
 
+import hashlib
 import json
 import signal
 import subprocess
@@ -21,7 +22,7 @@ from torchrl_atc.keys import (ACTIONS, EVENTS, GRID_COUNTS, LOCAL, LOCAL_FEATURE
 from torchrl_atc.modules.kbsf import KBSF_FEATURES
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch
 from torchrl_atc.record import LogDamageWarning, RolloutRecorder, kbsf_transitions, read_log, read_records, read_steps
-from torchrl_atc.record.mcap_log import decimals
+from torchrl_atc.record.mcap_log import GEOJSON_SCHEMA, decimals
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +58,21 @@ def test_a_recorded_rollout_reads_back(recorded):
     lon, lat = geo["features"][0]["geometry"]["coordinates"]
     assert 5 < lon < 15 and 39 < lat < 47  # the synthetic day's box around 43°N 10°E, in degrees
     assert sum(f["properties"]["conflict"] for g in collections for f in g["features"]) == scores.event("conflict").sum()
+
+
+FOXGLOVE_GEOJSON_SHA256 = "abb4c1e7ef3a3a656df58e97d61c56aa9c21a821c208efac1bc7bee00950ae1b"
+"""sha256 of schemas/jsonschema/GeoJSON.json as @foxglove/schemas 2.1.0 publishes it (see
+torchrl_atc/record/foxglove/README.md)."""
+
+
+def test_logs_embed_foxglove_s_own_geojson_schema_byte_for_byte(recorded):
+    path, _ = recorded
+    assert hashlib.sha256(GEOJSON_SCHEMA).hexdigest() == FOXGLOVE_GEOJSON_SHA256
+    assert json.loads(GEOJSON_SCHEMA)["title"] == "foxglove.GeoJSON"
+    with open(path, "rb") as f:
+        schemas = {s.name: s for s in make_reader(f).get_summary().schemas.values()}
+    assert schemas["foxglove.GeoJSON"].encoding == "jsonschema"
+    assert schemas["foxglove.GeoJSON"].data == GEOJSON_SCHEMA
 
 
 def test_every_recorded_name_has_a_resolution_from_its_unit():

@@ -7,7 +7,8 @@ flown under (so several presets share a file without mixing):
 
 - ``/<preset>/traffic/<scenario>``: a ``foxglove.GeoJSON`` FeatureCollection of the airborne
   aircraft (points at lon/lat, with flight, action, reward and conflict as properties), so
-  Foxglove's Map panel shows the traffic;
+  Foxglove's Map panel shows the traffic; its schema is Foxglove's own file, byte for byte
+  (:data:`GEOJSON_SCHEMA`);
 - ``/<preset>/step/<scenario>``: the per-aircraft data of the step, schema
   ``torchrl_atc.Step``: slot indices, flight, observation (local, neighbours, grids),
   action, reward, its terms and events, done.
@@ -33,6 +34,7 @@ import json
 import math
 import warnings
 from dataclasses import dataclass, field
+from importlib.resources import files
 from pathlib import Path
 
 import torch
@@ -92,11 +94,10 @@ STEP_SCHEMA = {
     },
     "description": "numbers keep the decimals their unit needs: " + ", ".join(f"_{u}: {d}" for u, d in UNIT_DECIMALS.items()),
 }
-GEOJSON_SCHEMA = {
-    "title": "foxglove.GeoJSON",
-    "type": "object",
-    "properties": {"geojson": {"type": "string", "description": "GeoJSON data"}},
-}
+GEOJSON_SCHEMA = (files(__package__) / "foxglove" / "GeoJSON.json").read_bytes()
+"""The official ``foxglove.GeoJSON`` JSON schema, byte for byte (``@foxglove/schemas`` 2.1.0,
+MIT; where it comes from: ``foxglove/README.md`` beside this module): every log's schema
+record carries exactly these bytes."""
 LAYOUT = {"local_features": LOCAL_FEATURES, "neighbour_features": NEIGHBOUR_FEATURES, "reward_terms": REWARD_TERMS,
           "events": EVENTS, "grid_shape": GRID_SHAPE}
 """The names each step channel's metadata records, so that a file reads back without this code's layout."""
@@ -123,7 +124,7 @@ class RolloutRecorder:
         metadata = {**metadata, "versions": _versions()}
         self._writer.add_metadata("run", {k: v if isinstance(v, str) else json.dumps(v, default=str) for k, v in metadata.items()})
         self._step_schema = self._writer.register_schema("torchrl_atc.Step", "jsonschema", json.dumps(STEP_SCHEMA).encode())
-        self._geo_schema = self._writer.register_schema("foxglove.GeoJSON", "jsonschema", json.dumps(GEOJSON_SCHEMA).encode())
+        self._geo_schema = self._writer.register_schema("foxglove.GeoJSON", "jsonschema", GEOJSON_SCHEMA)
         self._channels: dict[str, int] = {}
         self._sequence = 0
         self._decimals = {"local": _layout_decimals(LOCAL_FEATURES), "neighbours": _layout_decimals(NEIGHBOUR_FEATURES),
