@@ -4,22 +4,13 @@ the ones in a loss of separation in red, and a frame that changes when they move
 import numpy as np
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
+from pixels import rgb, share
 
 from torchrl_atc.maps import CONFLICT, LAND, SEA, aspect, draw_basemap, fit, traffic_rgb_array
 
 ITALY = (6.5, 20.1, 35.7, 48.5)
 """The ELSA day's box (lon_min, lon_max, lat_min, lat_max), degrees."""
-
-
-def rgb(colour: str) -> np.ndarray:
-    return np.round(np.array(to_rgb(colour)) * 255).astype(np.uint8)
-
-
-def share(img: np.ndarray, colour: str) -> float:
-    """The fraction of the image's pixels that are exactly ``colour``."""
-    return float((img == rgb(colour)).all(axis=-1).mean())
 
 
 def test_the_map_puts_land_and_sea_where_they_are():

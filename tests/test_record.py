@@ -1,5 +1,5 @@
 """MCAP rollout logs: round trip, Foxglove's schemas, presets on their own topics, a killed
-writer, inspect and plot."""
+writer, inspect, plot and animate."""
 
 import hashlib
 import json
@@ -8,10 +8,13 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import torch
 import torchrl
 from mcap.reader import make_reader
+from PIL import Image
+from pixels import share
 
 from torchrl_atc.cli.logs_cmd import summarise
 from torchrl_atc.cli.main import main as cli
@@ -19,10 +22,13 @@ from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import (ACTIONS, EVENTS, GRID_COUNTS, LOCAL, LOCAL_FEATURES, NEIGHBOUR_FEATURES, NEIGHBOURS,
                               REWARD_TERM_VALUES)
+from torchrl_atc.maps import CONFLICT, LAND, SEA
 from torchrl_atc.modules.kbsf import KBSF_FEATURES
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch
 from torchrl_atc.record import LogDamageWarning, RolloutRecorder, kbsf_transitions, read_log, read_records, read_steps
+from torchrl_atc.record.figures import day_title
 from torchrl_atc.record.mcap_log import GEOJSON_SCHEMA, decimals
+from torchrl_atc.record.traffic import read_day
 
 
 @pytest.fixture(scope="module")
@@ -159,9 +165,79 @@ def test_inspect_and_plot(recorded, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["run"]["policy"] == "local_search"
     png = tmp_path / "tracks.png"
     assert cli(["logs", "plot", str(path), "--out", str(png)]) == 0
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    with Image.open(png) as im:
+        img = np.asarray(im.convert("RGB"))
+    assert share(img, LAND) > 0.1 and share(img, SEA) > 0.1 and share(img, CONFLICT) > 0  # a map, conflicts marked
     assert cli(["logs", "plot", str(path), "--preset", "low"]) == 2  # a preset that was not recorded
     assert "no day recorded for preset low" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def unordered(tmp_path_factory, synthetic_day):
+    """A short log of days recorded out of order (scenarios 10 and 2 under "medium", then 0
+    under "high"), 50 steps each, without run metadata (as an old log may be)."""
+    path = tmp_path_factory.mktemp("unordered") / "days.mcap"
+    with RolloutRecorder(path, {}) as rec:
+        for preset, scenarios in (("medium", [10, 2]), ("high", [0])):
+            env = ATCEnv(synthetic_day, split="validation", scenarios=scenarios, num_scenarios=len(scenarios),
+                         backend="inproc", reward=preset)
+            td = env.reset()
+            for _ in range(50):  # into the busy hours
+                td = env.rand_step(td)
+                rec.record(td, preset)
+                td = td["next"]
+            env.close()
+    return path
+
+
+def test_inspect_lists_the_days_in_order_as_a_table(unordered, capsys):
+    assert list(summarise(str(unordered))["scenarios"]) == ["high/0", "medium/2", "medium/10"]
+    assert cli(["logs", "inspect", str(unordered)]) == 0
+    out = capsys.readouterr().out
+    assert "channels    6 (3 step, 3 traffic)" in out and "run         (no run metadata)" in out
+    lines = out[out.index("3 days recorded:"):].splitlines()[1:]
+    assert lines[0].split() == ["day", "steps", "traffic", "flights", "conflict", "aircraft-steps", "reward", "per",
+                                "flight"]
+    assert [line.split()[0] for line in lines[1:]] == ["high/0", "medium/2", "medium/10"]
+    assert [line.split()[1:3] for line in lines[1:]] == [["50", "50"]] * 3
+    assert cli(["logs", "inspect", str(unordered), "--json"]) == 0
+    assert list(json.loads(capsys.readouterr().out)["scenarios"]) == ["high/0", "medium/2", "medium/10"]
+
+
+def test_a_day_reads_back_for_its_map(recorded, unordered):
+    path, scores = recorded
+    steps = read_steps(path)
+    day = read_day(path, scenario=int(scores.scenario[1]))
+    assert (day.preset, day.metadata["policy"]) == ("medium", "local_search")
+    seq = steps["medium", day.scenario]
+    assert len(day.time_s) == len(seq) and np.all(np.diff(day.time_s) > 0)
+    lat, lon = LOCAL_FEATURES.index("lat_rad"), LOCAL_FEATURES.index("lon_rad")
+    for t in (0, len(seq) // 2):
+        assert np.array_equal(day.flight[t], seq[t]["flight"].numpy())
+        assert np.allclose(day.lat_deg[t], np.degrees(seq[t]["local"][:, lat].double().numpy()), atol=1e-5)
+        assert np.allclose(day.lon_deg[t], np.degrees(seq[t]["local"][:, lon].double().numpy()), atol=1e-5)
+    conflicts = sum(int(c.sum()) for c in day.conflict)
+    assert conflicts == int(scores.event("conflict")[1]) > 0
+    assert np.all((0 <= np.concatenate(day.heading_deg)) & (np.concatenate(day.heading_deg) < 360))
+    assert day_title(day) == f"local_search · medium preset · scenario {day.scenario}"
+    assert day_title(read_day(unordered)) == "unknown policy · high preset · scenario 0"  # no policy recorded
+    with pytest.raises(ValueError, match="no day recorded for preset low.*recorded: medium/"):
+        read_day(path, preset="low")
+
+
+def test_animate_writes_a_frame_per_step_on_the_map(unordered, tmp_path, capsys):
+    gif = tmp_path / "day.gif"
+    assert cli(["logs", "animate", str(unordered), "--scenario", "10", "-o", str(gif), "--every", "7"]) == 0
+    assert f"wrote {gif}: 8 frames" in capsys.readouterr().out  # steps 0, 7, ..., 49
+    with Image.open(gif) as im:
+        assert im.n_frames == 8 and im.size == (720, 600)
+        frames = []
+        for i in (0, 7):
+            im.seek(i)
+            frames.append(np.asarray(im.convert("RGB")))
+    for frame in frames:
+        assert share(frame, LAND) > 0.1 and share(frame, SEA) > 0.1
+    assert (frames[0] != frames[1]).any(axis=-1).sum() > 100  # the aircraft moved, the clock went on
 
 
 WRITER = """

@@ -1,10 +1,9 @@
-"""``torchrl-atc logs inspect FILE``, ``logs plot FILE`` and ``logs repair FILE``: look into an MCAP
-rollout log, and rewrite one that was cut short or damaged into a complete file."""
+"""``torchrl-atc logs inspect FILE``, ``logs plot FILE``, ``logs animate FILE`` and ``logs repair
+FILE``: look into an MCAP rollout log, see its days on a map, and rewrite one that was cut
+short or damaged into a complete file."""
 
 from __future__ import annotations
 
-import json
-import math
 from collections import Counter
 from datetime import datetime, timezone
 
@@ -12,21 +11,31 @@ from torchrl_atc.cli.common import emit
 
 
 def register(groups) -> None:
-    parser = groups.add_parser("logs", help="inspect, plot and repair MCAP rollout logs")
+    parser = groups.add_parser("logs", help="inspect, plot, animate and repair MCAP rollout logs")
     cmds = parser.add_subparsers(dest="command", required=True)
-    p = cmds.add_parser("inspect", help="time span, flights, channels, messages, conflicts, reward per aircraft; "
-                                        "whether the file is complete, cut short or damaged, and what was recovered")
+    p = cmds.add_parser("inspect", help="time span, channels, messages, and per day (in order): steps, flights, "
+                                        "conflicts, reward per flight; whether the file is complete, cut short or "
+                                        "damaged, and what was recovered")
     p.add_argument("file", help="the MCAP rollout log")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 1 when the file was cut short or damaged (it is still summarised)")
     p.set_defaults(func=_inspect)
-    p = cmds.add_parser("plot", help="the tracks on a map as PNG, conflicts marked")
+    p = cmds.add_parser("plot", help="a day's tracks on a map (coastlines, borders) as PNG, conflicts marked, "
+                                     "titled with the policy, preset, scenario and time of day")
     p.add_argument("file", help="the MCAP rollout log")
-    p.add_argument("--out", default=None, help="PNG path (default: next to the log)")
-    p.add_argument("--preset", default=None, help="the reward preset of the day to plot (default: the first recorded)")
-    p.add_argument("--scenario", type=int, default=None, help="the scenario to plot (default: the first recorded)")
+    p.add_argument("--out", "-o", default=None, help="PNG path (default: next to the log)")
+    _add_day(p)
     p.set_defaults(func=_plot)
+    p = cmds.add_parser("animate", help="a day step by step on a map as a GIF: aircraft, their recent tracks, "
+                                        "those in a loss of separation in red, the time of day")
+    p.add_argument("file", help="the MCAP rollout log")
+    p.add_argument("--out", "-o", default=None, help="GIF path (default: next to the log)")
+    _add_day(p)
+    p.add_argument("--fps", type=float, default=8.0, help="frames per second (default: %(default)s)")
+    p.add_argument("--every", type=int, default=1,
+                   help="a frame every N recorded steps (default: %(default)s, every 4-min step)")
+    p.set_defaults(func=_animate)
     p = cmds.add_parser("repair", help="rewrite a log that was cut short (a killed run) or damaged into a complete "
                                        "MCAP file, summary and footer included, that indexed readers (Foxglove) open")
     p.add_argument("file", help="the MCAP rollout log to read (never changed)")
@@ -37,48 +46,51 @@ def register(groups) -> None:
     p.set_defaults(func=_repair)
 
 
-def summarise(path: str) -> dict:
-    """What ``logs inspect`` prints, as a dict; ``integrity`` is the reader's
-    :class:`~torchrl_atc.record.LogReport` (complete, cut short, damaged, messages lost)."""
-    from torchrl_atc.keys import EVENTS
-    from torchrl_atc.record import read_log
+def _add_day(p) -> None:
+    p.add_argument("--preset", default=None, help="the reward preset of the day (default: the first recorded)")
+    p.add_argument("--scenario", type=int, default=None, help="the scenario (default: the first recorded)")
 
-    log = read_log(path)
-    messages = log.messages
-    times = [m[2] for m in messages]
-    days: dict[tuple[str, int], dict] = {}
-    conflict_of: dict[str | None, int] = {}  # the index of "conflict" in a channel's event names
-    for _, schema, _, step, meta in messages:  # from the payloads: building TensorDicts (steps_of) cost a third more
-        if schema != "torchrl_atc.Step":
-            continue
-        day = days.setdefault((meta["preset"], step["scenario"]), {"steps": 0, "flights": set(), "reward": 0.0,
-                                                                     "conflicts": 0})
-        layout = meta.get("events")
-        if layout not in conflict_of:
-            conflict_of[layout] = json.loads(layout).index("conflict") if layout else EVENTS.index("conflict")
-        conflict = conflict_of[layout]
-        day["steps"] += 1
-        day["flights"].update(step["flight"])
-        day["reward"] += math.fsum(step["reward"])
-        day["conflicts"] += sum(e[conflict] > 0 for e in step["events"])
-    per_scenario = {f"{preset}/{scenario}": {"steps": d["steps"], "flights": len(d["flights"]),
-                                             "conflict_aircraft_steps": int(d["conflicts"]),
-                                             "reward_per_flight_seen": d["reward"] / max(len(d["flights"]), 1)}
-                    for (preset, scenario), d in sorted(days.items())}
+
+def summarise(path: str) -> dict:
+    """What ``logs inspect`` prints, as a dict; ``scenarios`` in (preset, scenario) order;
+    ``integrity`` is the reader's :class:`~torchrl_atc.record.LogReport` (complete, cut short,
+    damaged, messages lost)."""
+    from torchrl_atc.record.traffic import glance
+
+    seen = glance(path)
+    log, report = seen.log, seen.report
     iso = lambda ns: datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).isoformat()  # noqa: E731
-    report = log.report
     return {
         "file": path,
         "log": report.headline(),
         **({"repaired": [r.get("headline", "") for r in log.repairs]} if log.repairs else {}),
         "run": {k: log.metadata[k] for k in ("policy", "source", "seed") if k in log.metadata},
-        "first_time": iso(min(times)) if times else None,
-        "last_time": iso(max(times)) if times else None,
-        "channels": dict(sorted(Counter(m[0] for m in messages).items())),
-        "messages": len(messages),
-        "scenarios": per_scenario,
+        "first_time": iso(seen.first_ns) if seen.first_ns is not None else None,
+        "last_time": iso(seen.last_ns) if seen.last_ns is not None else None,
+        "channels": seen.channels,
+        "messages": sum(seen.channels.values()),
+        "scenarios": {f"{preset}/{scenario}": {"steps": d.steps, "traffic_messages": d.traffic,
+                                               "flights": len(d.flights),
+                                               "conflict_aircraft_steps": int(d.conflict_aircraft_steps),
+                                               "reward_per_flight_seen": d.reward / max(len(d.flights), 1)}
+                      for (preset, scenario), d in seen.days.items()},
         "integrity": report.as_dict(),
     }
+
+
+SCENARIO_COLUMNS = (("day", "{}"), ("steps", "{:,}"), ("traffic", "{:,}"), ("flights", "{:,}"),
+                    ("conflict aircraft-steps", "{:,}"), ("reward per flight", "{:,.2f}"))
+"""The columns of ``logs inspect``'s table of days, with their formats."""
+
+
+def scenario_table(scenarios: dict) -> list[str]:
+    """The days of :func:`summarise` as the lines of a table: a header, then a row per day in order."""
+    rows = [[fmt.format(v) for (_, fmt), v in zip(SCENARIO_COLUMNS, (name, *figures.values()))]
+            for name, figures in scenarios.items()]
+    widths = [max([len(title)] + [len(r[i]) for r in rows]) for i, (title, _) in enumerate(SCENARIO_COLUMNS)]
+    line = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w)  # noqa: E731
+                                   for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+    return [line([title for title, _ in SCENARIO_COLUMNS])] + [line(r) for r in rows]
 
 
 def _inspect(args) -> int:
@@ -86,11 +98,20 @@ def _inspect(args) -> int:
     clean = summary["integrity"]["clean"]
     if args.json:
         emit(summary, True)
-    else:
-        problems = summary.pop("integrity")["problems"]
-        emit(summary, False)
-        for line in problems:
-            print(f"  {line}")
+        return 1 if args.strict and not clean else 0
+    problems = summary.pop("integrity")["problems"]
+    scenarios = summary.pop("scenarios")
+    channels = summary.pop("channels")
+    summary["run"] = ", ".join(f"{k} {v}" for k, v in summary["run"].items()) or "(no run metadata)"
+    kinds = Counter(topic.split("/")[2] if topic.count("/") == 3 else topic for topic in channels)  # /preset/kind/day
+    summary["channels"] = f"{len(channels)} ({', '.join(f'{n} {k}' for k, n in kinds.items())})" if channels else "0"
+    summary["messages"] = f"{summary['messages']:,}"
+    emit(summary, False)
+    for line in problems:
+        print(f"  {line}")
+    print(f"\n{len(scenarios)} day{'s' * (len(scenarios) != 1)} recorded:")
+    for line in scenario_table(scenarios):
+        print(f"  {line}")
     return 1 if args.strict and not clean else 0
 
 
@@ -112,48 +133,27 @@ def _repair(args) -> int:
     return 0
 
 
+def _default_out(args, day, suffix: str) -> str:
+    return args.out or str(args.file).rsplit(".", 1)[0] + f"_{day.preset}_scenario{day.scenario}.{suffix}"
+
+
 def _plot(args) -> int:
-    import matplotlib
+    from torchrl_atc.record.figures import plot_day
+    from torchrl_atc.record.traffic import read_day
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import torch
-
-    from torchrl_atc.keys import EVENTS, LOCAL_FEATURES
-    from torchrl_atc.record import read_steps
-
-    steps = read_steps(args.file)
-    if not steps:
-        raise ValueError(f"{args.file}: no recorded steps to plot")
-    days = sorted(d for d in steps if args.preset in (None, d[0]) and args.scenario in (None, d[1]))
-    if not days:
-        raise ValueError(f"{args.file}: no day recorded for preset {args.preset} and scenario {args.scenario}; "
-                         f"recorded: {', '.join(f'{p}/{s}' for p, s in sorted(steps))}")
-    preset, scenario = days[0]
-    lat_i, lon_i, conflict_i = LOCAL_FEATURES.index("lat_rad"), LOCAL_FEATURES.index("lon_rad"), EVENTS.index("conflict")
-    tracks: dict[int, list] = {}
-    conflicts = []
-    for st in steps[(preset, scenario)]:
-        lat, lon = torch.rad2deg(st["local"][:, lat_i]), torch.rad2deg(st["local"][:, lon_i])
-        lost = (st["events"][:, conflict_i] > 0).tolist()
-        for f, la, lo, c in zip(st["flight"].tolist(), lat.tolist(), lon.tolist(), lost):
-            tracks.setdefault(f, []).append((lo, la))
-            if c:
-                conflicts.append((lo, la))
-    fig, ax = plt.subplots(figsize=(9, 9))
-    for points in tracks.values():
-        xs, ys = zip(*points)
-        ax.plot(xs, ys, lw=0.5, color="tab:blue", alpha=0.5)
-    if conflicts:
-        xs, ys = zip(*conflicts)
-        ax.scatter(xs, ys, s=12, color="tab:red", label=f"loss of separation ({len(conflicts)} aircraft-steps)", zorder=3)
-        ax.legend(loc="upper right")
-    ax.set_xlabel("longitude (°)")
-    ax.set_ylabel("latitude (°)")
-    mean_lat = torch.tensor([p[1] for t in tracks.values() for p in t]).mean()
-    ax.set_aspect(1.0 / max(0.2, float(torch.cos(torch.deg2rad(mean_lat)))))  # degrees east are shorter
-    ax.set_title(f"{len(tracks)} flights, {preset} fuel, scenario {scenario}")
-    out = args.out or str(args.file).rsplit(".", 1)[0] + f"_{preset}_scenario{scenario}.png"
-    fig.savefig(out, dpi=120, bbox_inches="tight")
+    day = read_day(args.file, args.preset, args.scenario)
+    out = _default_out(args, day, "png")
+    plot_day(day, out)
     print(f"wrote {out}")
+    return 0
+
+
+def _animate(args) -> int:
+    from torchrl_atc.record.figures import animate_day
+    from torchrl_atc.record.traffic import read_day
+
+    day = read_day(args.file, args.preset, args.scenario)
+    out = _default_out(args, day, "gif")
+    frames = animate_day(day, out, fps=args.fps, every=args.every)
+    print(f"wrote {out}: {frames} frames at {args.fps:g} fps, {day.preset}/{day.scenario}")
     return 0

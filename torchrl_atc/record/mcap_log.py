@@ -236,28 +236,40 @@ def read_log(path: str | Path) -> RolloutLog:
     chunk is skipped (only its messages are lost). Raises
     :class:`~torchrl_atc.record.recover.LogFormatError` (a ``ValueError``) for a file that is
     not MCAP at all."""
-    metadata, messages, repairs = {}, [], []
-    channels, schemas = {}, {}
     scan = LogScan(path)
+    log = RolloutLog({}, [], scan.report)
+    for topic, schema, channel_meta, message in walk(scan, log):
+        try:
+            payload = json.loads(message.data)
+        except ValueError:
+            undecodable(scan.report)
+            continue
+        log.messages.append((topic, schema, message.log_time, payload, channel_meta))
+    return log
+
+
+def walk(scan: LogScan, log: RolloutLog):
+    """The messages ``scan`` recovers, as (topic, schema name, channel metadata, ``Message``)
+    with their payloads undecoded, in file order; the ``run`` and ``repair`` metadata records
+    met on the way go into ``log``."""
+    channels, schemas = {}, {}
     for record in scan.records():
         if isinstance(record, Message):
-            topic, schema, channel_meta = channels[record.channel_id]
-            try:
-                payload = json.loads(record.data)
-            except ValueError:
-                scan.report.undecodable += 1
-                scan.report.messages -= 1
-                continue
-            messages.append((topic, schema, record.log_time, payload, channel_meta))
+            yield (*channels[record.channel_id], record)
         elif isinstance(record, Channel):
             channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), dict(record.metadata))
         elif isinstance(record, Schema):
             schemas[record.id] = record.name
         elif isinstance(record, Metadata) and record.name == "run":
-            metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
+            log.metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
         elif isinstance(record, Metadata) and record.name == "repair":
-            repairs.append(_maybe_json(record.metadata.get("report", "{}")))
-    return RolloutLog(metadata, messages, scan.report, repairs)
+            log.repairs.append(_maybe_json(record.metadata.get("report", "{}")))
+
+
+def undecodable(report: LogReport) -> None:
+    """Count a recovered message whose payload does not decode as skipped, not read."""
+    report.undecodable += 1
+    report.messages -= 1
 
 
 def read_records(path: str | Path):
