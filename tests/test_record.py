@@ -204,6 +204,24 @@ def test_inspect_lists_the_days_in_order_as_a_table(unordered, capsys):
     assert list(json.loads(capsys.readouterr().out)["scenarios"]) == ["high/0", "medium/2", "medium/10"]
 
 
+LOOK = """
+import sys
+from torchrl_atc.cli.logs_cmd import summarise
+from torchrl_atc.record.figures import plot_day
+from torchrl_atc.record.traffic import read_day
+summarise(sys.argv[1])
+plot_day(read_day(sys.argv[1]), sys.argv[2])
+print(sorted(m for m in ("torch", "tensordict", "torchrl") if m in sys.modules))
+"""
+
+
+def test_looking_into_a_log_imports_no_torch(unordered, tmp_path):
+    # logs inspect and plot then start in a fraction of torch's import time
+    out = subprocess.run([sys.executable, "-c", LOOK, str(unordered), str(tmp_path / "day.png")], check=True,
+                         capture_output=True, text=True).stdout
+    assert out.strip() == "[]"
+
+
 def test_a_day_reads_back_for_its_map(recorded, unordered):
     path, scores = recorded
     steps = read_steps(path)

@@ -22,7 +22,8 @@ halves the file, and every value still reads back within half a unit of its last
 Messages are written in compressed chunks as the run goes and the file is flushed after
 every chunk, so a killed run leaves a file that :func:`read_steps` reads up to its last
 complete chunk. Reading goes past damage (:mod:`torchrl_atc.record.recover`): a damaged
-chunk loses its own messages only, and :func:`read_log` reports what was lost (the other
+chunk loses its own messages only, and :func:`~torchrl_atc.record.reading.read_log`
+(:mod:`torchrl_atc.record.reading`, torch-free) reports what was lost (the other
 readers warn with :class:`~torchrl_atc.record.recover.LogDamageWarning`). A file without
 its footer (a killed run) reads here, but indexed readers such as Foxglove need one:
 :func:`~torchrl_atc.record.recover.repair` (``torchrl-atc logs repair``) rewrites it whole.
@@ -32,20 +33,17 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
-from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
 
 import torch
-from mcap.records import Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 from tensordict import TensorDict, TensorDictBase
 
 from torchrl_atc.keys import (ACTION, ACTIONS, DONE, EVENT_VALUES, EVENTS, FLIGHT, GRID_COUNTS, GRID_SHAPE, LOCAL,
                               LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS, REWARD, REWARD_TERM_VALUES,
                               REWARD_TERMS)
-from torchrl_atc.record.recover import LogDamageWarning, LogReport, LogScan
+from torchrl_atc.record.reading import read_records
 
 UNIT_DECIMALS = {"rad": 7, "mps": 2, "mps2": 4, "m": 0, "km": 3, "s": 1, "sin": 4, "cos": 4}
 """Decimal places kept for a value, by the unit suffix of its name (see :mod:`torchrl_atc.keys`):
@@ -214,78 +212,6 @@ def _rounded(values: torch.Tensor, places: tuple[int, ...]) -> list:
     return (torch.round(values.double() * scale) / scale).tolist()
 
 
-@dataclass
-class RolloutLog:
-    """A log as :func:`read_log` read it."""
-
-    metadata: dict
-    """The ``run`` metadata record, values decoded from JSON where they are JSON."""
-    messages: list
-    """(topic, schema name, log time ns, payload dict, channel metadata) per message, in file order."""
-    report: LogReport
-    """Whether the file was complete, what was skipped and lost."""
-    repairs: list = field(default_factory=list)
-    """The reports (:meth:`LogReport.as_dict`) of the damaged files that ``logs repair`` made
-    this one from, from its ``repair`` metadata records: a repaired file is complete, but
-    these say what its source had lost."""
-
-
-def read_log(path: str | Path) -> RolloutLog:
-    """Every recoverable message of a log, and the :class:`LogReport` of what could not be read:
-    a file cut short (a killed run: no footer) reads up to its last complete chunk, a damaged
-    chunk is skipped (only its messages are lost). Raises
-    :class:`~torchrl_atc.record.recover.LogFormatError` (a ``ValueError``) for a file that is
-    not MCAP at all."""
-    scan = LogScan(path)
-    log = RolloutLog({}, [], scan.report)
-    for topic, schema, channel_meta, message in walk(scan, log):
-        try:
-            payload = json.loads(message.data)
-        except ValueError:
-            undecodable(scan.report)
-            continue
-        log.messages.append((topic, schema, message.log_time, payload, channel_meta))
-    return log
-
-
-def walk(scan: LogScan, log: RolloutLog):
-    """The messages ``scan`` recovers, as (topic, schema name, channel metadata, ``Message``)
-    with their payloads undecoded, in file order; the ``run`` and ``repair`` metadata records
-    met on the way go into ``log``."""
-    channels, schemas = {}, {}
-    for record in scan.records():
-        if isinstance(record, Message):
-            yield (*channels[record.channel_id], record)
-        elif isinstance(record, Channel):
-            channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), dict(record.metadata))
-        elif isinstance(record, Schema):
-            schemas[record.id] = record.name
-        elif isinstance(record, Metadata) and record.name == "run":
-            log.metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
-        elif isinstance(record, Metadata) and record.name == "repair":
-            log.repairs.append(_maybe_json(record.metadata.get("report", "{}")))
-
-
-def undecodable(report: LogReport) -> None:
-    """Count a recovered message whose payload does not decode as skipped, not read."""
-    report.undecodable += 1
-    report.messages -= 1
-
-
-def read_records(path: str | Path):
-    """(metadata dict, list of (topic, schema name, log time ns, payload dict, channel
-    metadata)) of a file: :func:`read_log` without the report, which is a
-    :class:`~torchrl_atc.record.recover.LogDamageWarning` when the file was cut short or damaged."""
-    log = read_log(path)
-    _warn(log.report)
-    return log.metadata, log.messages
-
-
-def _warn(report: LogReport) -> None:
-    if not report.clean:
-        warnings.warn(LogDamageWarning(report.headline()), stacklevel=3)
-
-
 def read_steps(path: str | Path) -> dict[tuple[str, int], list[TensorDict]]:
     """The recorded steps of each day as TensorDicts of its aircraft-transitions (one [n]
     TensorDict per step, in time order), keyed by (preset, scenario index)."""
@@ -328,13 +254,6 @@ def _versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[package] = "not installed"
     return out
-
-
-def _maybe_json(value: str):
-    try:
-        return json.loads(value)
-    except (ValueError, TypeError):
-        return value
 
 
 def kbsf_transitions(path: str | Path, features: str = "compact"):

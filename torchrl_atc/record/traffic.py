@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_atc.record.mcap_log import RolloutLog, _warn, undecodable, walk
+from torchrl_atc.record.reading import RolloutLog, undecodable, walk, warn_damage
 from torchrl_atc.record.recover import LogReport, LogScan
 
 STEP = "torchrl_atc.Step"
@@ -154,7 +154,7 @@ def read_day(path: str | Path, preset: str | None = None, scenario: int | None =
     """The aircraft of one recorded day: that of ``preset`` and ``scenario``, or the first
     recorded (in (preset, scenario) order) of those that match. Raises ``ValueError`` naming
     the recorded days when none matches. Damage is reported as by
-    :func:`~torchrl_atc.record.read_records` (a warning)."""
+    :func:`~torchrl_atc.record.read_records` (a warning, at the caller)."""
     scan = LogScan(path)
     log = RolloutLog({}, [], scan.report)
     found: dict[tuple[str, int], list] = {}
@@ -168,7 +168,7 @@ def read_day(path: str | Path, preset: str | None = None, scenario: int | None =
             found.setdefault(day, None)
     chosen = sorted(d for d, m in found.items() if m is not None)
     if not chosen:
-        _warn(scan.report)
+        warn_damage(scan.report)
         recorded = ", ".join(f"{p}/{s}" for p, s in sorted(found)) or "none"
         raise ValueError(f"{path}: no day recorded for preset {preset} and scenario {scenario}; recorded: {recorded}")
     day = chosen[0]
@@ -190,6 +190,6 @@ def read_day(path: str | Path, preset: str | None = None, scenario: int | None =
         out.lon_deg.append(np.degrees(lon))
         out.heading_deg.append(np.degrees(np.arctan2(sin, cos)) % 360.0)
         out.conflict.append(np.array([e[conflict] > 0 for e in step["events"]], dtype=bool))
-    _warn(scan.report)
+    warn_damage(scan.report)
     out.time_s = np.array(times, dtype=np.float64)
     return out
