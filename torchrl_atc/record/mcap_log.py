@@ -109,7 +109,9 @@ class RolloutRecorder:
     Args:
         path: the file to write (its folder is created).
         metadata: run information (config, source, seed, policy...), stored as strings; the
-            versions of the packages that made the run are added as ``versions``.
+            versions of the packages that made the run are added as ``versions``. Its
+            ``policy`` names the days in ``logs plot`` and ``logs animate`` (the preset and
+            scenario come from each channel).
         chunk_size: bytes per compressed chunk; each finished chunk is on disk.
     """
 
