@@ -7,7 +7,8 @@ flown under (so several presets share a file without mixing):
 
 - ``/<preset>/traffic/<scenario>``: a ``foxglove.GeoJSON`` FeatureCollection of the airborne
   aircraft (points at lon/lat, with flight, action, reward and conflict as properties), so
-  Foxglove's Map panel shows the traffic;
+  Foxglove's Map panel shows the traffic; its schema is Foxglove's own file, byte for byte
+  (:data:`GEOJSON_SCHEMA`);
 - ``/<preset>/step/<scenario>``: the per-aircraft data of the step, schema
   ``torchrl_atc.Step``: slot indices, flight, observation (local, neighbours, grids),
   action, reward, its terms and events, done.
@@ -21,7 +22,8 @@ halves the file, and every value still reads back within half a unit of its last
 Messages are written in compressed chunks as the run goes and the file is flushed after
 every chunk, so a killed run leaves a file that :func:`read_steps` reads up to its last
 complete chunk. Reading goes past damage (:mod:`torchrl_atc.record.recover`): a damaged
-chunk loses its own messages only, and :func:`read_log` reports what was lost (the other
+chunk loses its own messages only, and :func:`~torchrl_atc.record.reading.read_log`
+(:mod:`torchrl_atc.record.reading`, torch-free) reports what was lost (the other
 readers warn with :class:`~torchrl_atc.record.recover.LogDamageWarning`). A file without
 its footer (a killed run) reads here, but indexed readers such as Foxglove need one:
 :func:`~torchrl_atc.record.recover.repair` (``torchrl-atc logs repair``) rewrites it whole.
@@ -31,19 +33,17 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
-from dataclasses import dataclass, field
+from importlib.resources import files
 from pathlib import Path
 
 import torch
-from mcap.records import Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 from tensordict import TensorDict, TensorDictBase
 
 from torchrl_atc.keys import (ACTION, ACTIONS, DONE, EVENT_VALUES, EVENTS, FLIGHT, GRID_COUNTS, GRID_SHAPE, LOCAL,
                               LOCAL_FEATURES, MASK, NEIGHBOUR_FEATURES, NEIGHBOURS, REWARD, REWARD_TERM_VALUES,
                               REWARD_TERMS)
-from torchrl_atc.record.recover import LogDamageWarning, LogReport, LogScan
+from torchrl_atc.record.reading import read_records
 
 UNIT_DECIMALS = {"rad": 7, "mps": 2, "mps2": 4, "m": 0, "km": 3, "s": 1, "sin": 4, "cos": 4}
 """Decimal places kept for a value, by the unit suffix of its name (see :mod:`torchrl_atc.keys`):
@@ -92,11 +92,10 @@ STEP_SCHEMA = {
     },
     "description": "numbers keep the decimals their unit needs: " + ", ".join(f"_{u}: {d}" for u, d in UNIT_DECIMALS.items()),
 }
-GEOJSON_SCHEMA = {
-    "title": "foxglove.GeoJSON",
-    "type": "object",
-    "properties": {"geojson": {"type": "string", "description": "GeoJSON data"}},
-}
+GEOJSON_SCHEMA = (files(__package__) / "foxglove" / "GeoJSON.json").read_bytes()
+"""The official ``foxglove.GeoJSON`` JSON schema, byte for byte (``@foxglove/schemas`` 2.1.0,
+MIT; where it comes from: ``foxglove/README.md`` beside this module): every log's schema
+record carries exactly these bytes."""
 LAYOUT = {"local_features": LOCAL_FEATURES, "neighbour_features": NEIGHBOUR_FEATURES, "reward_terms": REWARD_TERMS,
           "events": EVENTS, "grid_shape": GRID_SHAPE}
 """The names each step channel's metadata records, so that a file reads back without this code's layout."""
@@ -110,7 +109,9 @@ class RolloutRecorder:
     Args:
         path: the file to write (its folder is created).
         metadata: run information (config, source, seed, policy...), stored as strings; the
-            versions of the packages that made the run are added as ``versions``.
+            versions of the packages that made the run are added as ``versions``. Its
+            ``policy`` names the days in ``logs plot`` and ``logs animate`` (the preset and
+            scenario come from each channel).
         chunk_size: bytes per compressed chunk; each finished chunk is on disk.
     """
 
@@ -123,7 +124,7 @@ class RolloutRecorder:
         metadata = {**metadata, "versions": _versions()}
         self._writer.add_metadata("run", {k: v if isinstance(v, str) else json.dumps(v, default=str) for k, v in metadata.items()})
         self._step_schema = self._writer.register_schema("torchrl_atc.Step", "jsonschema", json.dumps(STEP_SCHEMA).encode())
-        self._geo_schema = self._writer.register_schema("foxglove.GeoJSON", "jsonschema", json.dumps(GEOJSON_SCHEMA).encode())
+        self._geo_schema = self._writer.register_schema("foxglove.GeoJSON", "jsonschema", GEOJSON_SCHEMA)
         self._channels: dict[str, int] = {}
         self._sequence = 0
         self._decimals = {"local": _layout_decimals(LOCAL_FEATURES), "neighbours": _layout_decimals(NEIGHBOUR_FEATURES),
@@ -213,66 +214,6 @@ def _rounded(values: torch.Tensor, places: tuple[int, ...]) -> list:
     return (torch.round(values.double() * scale) / scale).tolist()
 
 
-@dataclass
-class RolloutLog:
-    """A log as :func:`read_log` read it."""
-
-    metadata: dict
-    """The ``run`` metadata record, values decoded from JSON where they are JSON."""
-    messages: list
-    """(topic, schema name, log time ns, payload dict, channel metadata) per message, in file order."""
-    report: LogReport
-    """Whether the file was complete, what was skipped and lost."""
-    repairs: list = field(default_factory=list)
-    """The reports (:meth:`LogReport.as_dict`) of the damaged files that ``logs repair`` made
-    this one from, from its ``repair`` metadata records: a repaired file is complete, but
-    these say what its source had lost."""
-
-
-def read_log(path: str | Path) -> RolloutLog:
-    """Every recoverable message of a log, and the :class:`LogReport` of what could not be read:
-    a file cut short (a killed run: no footer) reads up to its last complete chunk, a damaged
-    chunk is skipped (only its messages are lost). Raises
-    :class:`~torchrl_atc.record.recover.LogFormatError` (a ``ValueError``) for a file that is
-    not MCAP at all."""
-    metadata, messages, repairs = {}, [], []
-    channels, schemas = {}, {}
-    scan = LogScan(path)
-    for record in scan.records():
-        if isinstance(record, Message):
-            topic, schema, channel_meta = channels[record.channel_id]
-            try:
-                payload = json.loads(record.data)
-            except ValueError:
-                scan.report.undecodable += 1
-                scan.report.messages -= 1
-                continue
-            messages.append((topic, schema, record.log_time, payload, channel_meta))
-        elif isinstance(record, Channel):
-            channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), dict(record.metadata))
-        elif isinstance(record, Schema):
-            schemas[record.id] = record.name
-        elif isinstance(record, Metadata) and record.name == "run":
-            metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
-        elif isinstance(record, Metadata) and record.name == "repair":
-            repairs.append(_maybe_json(record.metadata.get("report", "{}")))
-    return RolloutLog(metadata, messages, scan.report, repairs)
-
-
-def read_records(path: str | Path):
-    """(metadata dict, list of (topic, schema name, log time ns, payload dict, channel
-    metadata)) of a file: :func:`read_log` without the report, which is a
-    :class:`~torchrl_atc.record.recover.LogDamageWarning` when the file was cut short or damaged."""
-    log = read_log(path)
-    _warn(log.report)
-    return log.metadata, log.messages
-
-
-def _warn(report: LogReport) -> None:
-    if not report.clean:
-        warnings.warn(LogDamageWarning(report.headline()), stacklevel=3)
-
-
 def read_steps(path: str | Path) -> dict[tuple[str, int], list[TensorDict]]:
     """The recorded steps of each day as TensorDicts of its aircraft-transitions (one [n]
     TensorDict per step, in time order), keyed by (preset, scenario index)."""
@@ -315,13 +256,6 @@ def _versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[package] = "not installed"
     return out
-
-
-def _maybe_json(value: str):
-    try:
-        return json.loads(value)
-    except (ValueError, TypeError):
-        return value
 
 
 def kbsf_transitions(path: str | Path, features: str = "compact"):
