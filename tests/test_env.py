@@ -189,6 +189,23 @@ def test_aircraft_return_starts_again_with_each_aircraft(make_env):
     env.close()
 
 
+def test_render_draws_the_traffic_on_a_map(make_env):
+    env = make_env()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.render()
+    td = env.reset()
+    for _ in range(30):
+        td = env.rand_step(td)["next"]
+    first = env.render(size_px=(320, 240))
+    assert first.shape == (240, 320, 3) and first.dtype.name == "uint8"
+    for _ in range(5):
+        td = env.rand_step(td)["next"]
+    assert (env.render(size_px=(320, 240)) != first).any()  # the aircraft moved
+    with pytest.raises(ValueError, match="rgb_array"):
+        env.render(mode="human")
+    env.close()
+
+
 def test_lookahead_is_observed_when_asked(make_env):
     env = make_env(lookahead=True)
     check_env_specs(env)

@@ -241,6 +241,29 @@ class ATCEnv(EnvBase):
         if seed is not None:
             self._session.seed(int(seed))
 
+    def render(self, mode: str = "rgb_array", scenario: int = 0, size_px: tuple[int, int] = (800, 600)):
+        """The traffic of one scenario, as last observed, on a map of the day's airspace
+        (coastlines and borders; :func:`torchrl_atc.maps.traffic_rgb_array`): a [H, W, 3]
+        uint8 array. Aircraft that lost separation in the last step are red."""
+        if mode != "rgb_array":
+            raise ValueError(f"ATCEnv renders mode='rgb_array' only (no screen), got {mode!r}")
+        if self._last is None:
+            raise RuntimeError("reset the environment before rendering it")
+        from torchrl_atc.maps import traffic_rgb_array
+
+        group = self._last[GROUP][scenario]
+        mask, local = group["mask"], group["local"][group["mask"]].double()
+        column = {name: i for i, name in enumerate(self.layout["local_features"])}
+        heading = torch.atan2(local[:, column["heading_sin"]], local[:, column["heading_cos"]])
+        conflict = group["info", "events"][mask][:, self.layout["events"].index("conflict")] > 0
+        clock = float(self._last["time_s"][scenario])
+        title = (f"{self.layout['source']} · {self.session_config.split} scenario {int(self._last['scenario'][scenario])}"
+                 f" · {int(clock // 3600) % 24:02d}:{int(clock % 3600 // 60):02d} UTC · {int(mask.sum())} aircraft")
+        return traffic_rgb_array(torch.rad2deg(local[:, column["lat_rad"]]).numpy(),
+                                 torch.rad2deg(local[:, column["lon_rad"]]).numpy(), conflict.numpy(),
+                                 heading_deg=torch.rad2deg(heading).numpy(), title=title,
+                                 extent=self.layout["extent_deg"], size_px=size_px)
+
     def lookahead(self) -> torch.Tensor:
         """[B, S, N_ACTIONS] each slot's global next-step reward for each of its actions."""
         return torch.as_tensor(self._session.lookahead()["value"], device=self.device)

@@ -204,6 +204,8 @@ class Session:
             "events": list(EVENTS),
             "sim_config": asdict(sim_config),
             "estimated_bytes": need,
+            "extent_deg": [float(plans.lon_deg.min()), float(plans.lon_deg.max()),  # lon, lat box of the
+                           float(plans.lat_deg.min()), float(plans.lat_deg.max())],  # day's flight plans
         }
 
     def seed(self, seed: int) -> None:
