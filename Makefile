@@ -12,7 +12,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 demo: setup
-	$(PY) recipes/paper.py --quick
+	$(VENV)/bin/torchrl-atc paper --quick
 
 test: setup
 	$(PY) -m pytest -q

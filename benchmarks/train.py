@@ -1,18 +1,15 @@
 """PPO training throughput: ``python benchmarks/train.py [--source elsa] [--frames 1920]`` prints JSON.
 
 Aircraft-steps per second of collection and of PPO updates (each aircraft-step counted once
-per epoch) with 1 and 2 collector workers, each measured by a short run of ``recipes/ppo.py``
-in the same process, so the 1 → 2 ratio is what to compare across machines.
+per epoch) with 1 and 2 collector workers, each measured by a short run of the PPO recipe
+(``torchrl_atc.recipes.ppo``) in the same process, so the 1 → 2 ratio is what to compare across machines.
 """
 
 import argparse
 import json
-import sys
 import tempfile
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-import ppo  # noqa: E402  (the recipe, a sibling script)
+from torchrl_atc.recipes import ppo
 
 
 def main(argv=None) -> dict:

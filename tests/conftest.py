@@ -2,9 +2,7 @@
 
 The real data is read from ``../shared/data`` unless ``$TORCHRL_ATC_DATA`` says otherwise;
 tests of the environment, the bridge and the training loop's mechanics run on a small
-synthetic day instead (:func:`synthetic_day`), so they need no data directory. The recipes
-are scripts, imported as TorchRL's sota-implementations import their siblings: from their
-folder on ``sys.path``.
+synthetic day instead (:func:`synthetic_day`), so they need no data directory.
 """
 
 import os
@@ -16,7 +14,6 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("TORCHRL_ATC_DATA", str((REPO.parent / "shared" / "data").resolve()))
-sys.path.insert(0, str(REPO / "recipes"))
 
 
 @pytest.fixture(scope="session")
@@ -61,24 +58,30 @@ def standalone_server(tmp_path, synthetic_day):
 
 @pytest.fixture(scope="session")
 def paper_quick(tmp_path_factory, data_dir):
-    """The README's main command, ``recipes/paper.py --quick``, run once: (its out folder, its
-    results, what it printed). Its runs (kbsf/, ppo/, ddmarl/, ensemble/ of medium fuel) are
-    the quick runs every test of a trained method reads."""
+    """The README's main command, ``torchrl-atc paper --quick`` (what ``make demo`` runs), run
+    once: (its out folder, its results.json, what it printed). Its runs (kbsf/, ppo/, ddmarl/,
+    ensemble/ of medium fuel) are the quick runs every test of a trained method reads."""
     import contextlib
     import io
+    import json
 
-    import paper
+    from torchrl_atc.cli.main import main
 
     out = tmp_path_factory.mktemp("paper")
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        results = paper.main(["--quick", "--out", str(out)])
-    return out, results, printed.getvalue()
+        assert main(["paper", "--quick", "--out", str(out)]) == 0
+    return out, json.loads((out / "results.json").read_text()), printed.getvalue()
 
 
 @pytest.fixture(scope="session")
 def trained(paper_quick):
     """The quick runs, laid out as the recipes write logs/ (kbsf/, ppo/, ddmarl/, ensemble/),
-    and each run's summary by method."""
-    out, results, _ = paper_quick
-    return out, results["training"]["medium"]
+    and each run's summary.json by method."""
+    import json
+
+    from torchrl_atc.training.checkpoint import RunDir
+
+    out, _, _ = paper_quick
+    return out, {method: json.loads(RunDir(out, method, "medium").summary.read_text())
+                 for method in ("kbsf", "ppo", "ddmarl", "ensemble")}

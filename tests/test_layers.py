@@ -1,22 +1,29 @@
 """The layers of docs/architecture.md: an import only ever points down, and the numpy layers
-never import torch."""
+never import torch. One exception: the command line's ``train`` and ``paper`` run the
+recipes, which they import inside the command, never at module level."""
 
 import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_atc"
 RANK = {"keys": 0, "geodesy": 0, "data": 1, "sim": 2, "bridge": 3, "envs": 4, "modules": 5, "objectives": 6,
-        "record": 7, "training": 8, "evaluation": 9, "cli": 10, "__main__": 11}
+        "record": 7, "training": 8, "evaluation": 9, "cli": 10, "__main__": 11, "recipes": 12}
 """Lower imports nothing higher; the same rank imports nothing of the other."""
 NUMPY_ONLY = {"keys", "geodesy", "data", "sim"}
+LAZY_UP = {("cli", "recipes")}
+"""(layer, higher layer) pairs allowed inside a function only."""
 
 
 def _imports(path: Path):
-    for node in ast.walk(ast.parse(path.read_text())):
+    """(module, whether the import is inside a function) of every import in ``path``."""
+    tree = ast.parse(path.read_text())
+    lazy = {id(node) for fn in ast.walk(tree) if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef))
+            for node in ast.walk(fn)}
+    for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module:
-            yield node.module
+            yield node.module, id(node) in lazy
         elif isinstance(node, ast.Import):
-            yield from (alias.name for alias in node.names)
+            yield from ((alias.name, id(node) in lazy) for alias in node.names)
 
 
 def test_every_import_points_down_the_layers():
@@ -26,11 +33,11 @@ def test_every_import_points_down_the_layers():
         if layer == "__init__":
             continue
         assert layer in RANK, f"{path}: a module outside the known layers; add it to docs/architecture.md and here"
-        for module in _imports(path):
+        for module, lazy in _imports(path):
             top, _, rest = module.partition(".")
             if top == "torchrl_atc" and rest:
                 target = rest.split(".")[0]
-                if target != layer and RANK[target] >= RANK[layer]:
+                if target != layer and RANK[target] >= RANK[layer] and not (lazy and (layer, target) in LAZY_UP):
                     wrong.append(f"{path.relative_to(PACKAGE)} imports {module}")
             if layer in NUMPY_ONLY and top in ("torch", "tensordict", "torchrl"):
                 wrong.append(f"{path.relative_to(PACKAGE)} imports {module} (numpy only)")

@@ -6,13 +6,13 @@ from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import RandomPolicy
 
-import ppo
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.envs.transforms import deep_observation
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import ACTION, EVENT_VALUES, EVENTS, FLIGHT, MASK, OBSERVATION, REWARD
 from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION
 from torchrl_atc.modules.ppo import KEYS, aircraft_transitions, normalise_advantage, ppo_loss, shared_actor, shared_critic
+from torchrl_atc.recipes import ppo
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import DayTotals

@@ -5,19 +5,17 @@ import json
 import pytest
 import torch
 
-import ablations
-import kbsf
-import learning_ablations
-import paper
 from torchrl_atc.cli.options import parse
 from torchrl_atc.modules.kbsf import KBSFPolicy
+from torchrl_atc.recipes import ablations, kbsf, learning_ablations, paper
 from torchrl_atc.record import read_steps
 from torchrl_atc.training.checkpoint import RunDir
 
 
 def test_kbsf_recipe_quick(tmp_path, data_dir):
-    summary = kbsf.main(["--quick", "--runs", str(tmp_path), "--source", "elsa"])
+    assert kbsf.main(["--quick", "--runs", str(tmp_path), "--source", "elsa"]) == 0
     run = RunDir(tmp_path, "kbsf", "medium")
+    summary = json.loads(run.summary.read_text())
     policy = KBSFPolicy.load(run.policy)
     grid = json.loads(run.grid.read_text())
     assert [g["width"] for g in grid] == kbsf.QUICK["widths"]
@@ -25,7 +23,7 @@ def test_kbsf_recipe_quick(tmp_path, data_dir):
     assert summary["best_width"] == best["width"] == pytest.approx(float(policy.width))
     scores = summary["validation_reward_per_aircraft"]
     assert scores["local_search"] > scores["baseline"]
-    assert json.loads(run.summary.read_text())["samples"] == kbsf.QUICK["samples"]
+    assert summary["samples"] == kbsf.QUICK["samples"]
     assert run.scalars("validation_reward_per_aircraft") is not None  # TorchRL's CSV logger wrote the grid
     assert torch.isfinite(policy.q).all()
 
@@ -45,7 +43,8 @@ def test_recipe_options_come_from_the_config_with_help_and_presets(capsys):
 
 @pytest.mark.slow  # about a minute each; the default suite must stay under 15 min on 2 cores
 def test_ablations_recipe_quick(tmp_path, data_dir):
-    results = ablations.main(["--quick", "--only", "band", "--out", str(tmp_path)])
+    assert ablations.main(["--quick", "--only", "band", "--out", str(tmp_path)]) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
     narrow, wide = (results["settings"][s.name]["methods"] for s in ablations.QUESTIONS["band"])
     # the schedule never leaves the band, so the baseline flies the same days in both (the
     # environments' slot counts differ with the band, and so the order of float32 sums)
@@ -58,13 +57,14 @@ def test_ablations_recipe_quick(tmp_path, data_dir):
         picked = [m for m, row in methods.items() if row.get("picked_on_validation")]
         assert len(picked) == 1 and picked[0].startswith("kbsf width")
     md = (tmp_path / "results.md").read_text()
-    assert "### low, band ± 40 m/s" in md and json.loads((tmp_path / "results.json").read_text())["questions"] == {
-        "band": ["low", "low, band ± 40 m/s"]}
+    assert "### low, band ± 40 m/s" in md and results["questions"] == {"band": ["low", "low, band ± 40 m/s"]}
 
 
 @pytest.mark.slow  # about a minute each; the default suite must stay under 15 min on 2 cores
 def test_learning_ablations_recipe_quick_pairs_each_variant_with_the_reference(tmp_path, data_dir):
-    results = learning_ablations.main(["--quick", "--only", "kbsf_features", "--seeds", "0", "--out", str(tmp_path)])
+    argv = ["--quick", "--only", "kbsf_features", "--seeds", "0", "--out", str(tmp_path)]
+    assert learning_ablations.main(argv) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
     raw, compact = (results["questions"]["kbsf_features"][v.name] for v in learning_ablations.QUESTIONS["kbsf_features"][1])
     assert raw["paired_difference"] == 0 and raw["paired_stderr"] == 0  # the first variant is the reference
     assert compact["paired_difference"] == pytest.approx(compact["reward_per_aircraft"] - raw["reward_per_aircraft"])
@@ -88,7 +88,7 @@ def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):
     assert table["planner"]["reward_per_aircraft"] > table["local_search"]["reward_per_aircraft"]
     assert set(results["paired"]["medium"]) >= {"ensemble - kbsf", "ensemble - ppo", "kbsf - speed_up"}
     md = (tmp_path / "results.md").read_text()
-    assert md.startswith("`python recipes/paper.py --quick") and "| medium | ensemble |" in md
+    assert md.startswith("`torchrl-atc paper --quick") and "| medium | ensemble |" in md
     assert "+12.1 %" in md  # the paper's ensemble gain sits beside ours
     for png in ("test_rewards.png", "action_distribution.png", "training_curves.png"):
         assert (tmp_path / png).read_bytes()[:4] == b"\x89PNG"

@@ -408,9 +408,10 @@ def test_sources_outside_the_served_directories_are_refused_alike(tmp_path, synt
 
 
 @pytest.mark.parametrize("argv", [
-    ["recipes/ppo.py", "--reward", "extreme", "--source", "SYNTHETIC"],
+    ["-m", "torchrl_atc", "train", "ppo", "--reward", "extreme", "--source", "SYNTHETIC"],
+    ["-m", "torchrl_atc.recipes.ppo", "--reward", "extreme", "--source", "SYNTHETIC"],
     ["-m", "torchrl_atc", "evaluate", "--episodes", "0"],
-], ids=["recipe-over-the-bridge", "cli"])
+], ids=["recipe-over-the-bridge", "recipe-module", "cli"])
 def test_a_users_mistake_is_one_line_and_exit_status_2(argv, synthetic_day):
     repo = Path(__file__).resolve().parents[1]
     argv = [synthetic_day if a == "SYNTHETIC" else a for a in argv]

@@ -324,9 +324,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="close sessions idle this long, seconds; 0: never (default: %(default)g)")
     parser.add_argument("--max-frame-mb", type=float, default=P.MAX_FRAME_BYTES / 2**20,
                         help="largest request frame accepted, MiB (default: %(default)g)")
-    parser.add_argument("--parent-pid", type=int, default=None, help="exit when this process dies (set by spawners)")
+    parser.add_argument("--parent-pid", type=int, default=None,
+                        help="exit when this process dies (set by spawners; default: run until stopped)")
     parser.add_argument("--private-dir", default=None,
-                        help="a directory this server removes when it exits (set by spawners: its socket's)")
+                        help="a directory this server removes when it exits (set by spawners: its socket's; "
+                             "default: none)")
     parser.add_argument("--quiet", action="store_true", help="do not print the address on start")
 
 

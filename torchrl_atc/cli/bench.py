@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from torchrl_atc.cli.common import add_sim_options, add_source, emit
+from torchrl_atc.cli.common import add_json, add_reward, add_sim_options, add_source, emit
 from torchrl_atc.cli.sim_cmd import config_from, scenario_shifts
 from torchrl_atc.data import data_dir, load_source
 from torchrl_atc.keys import MASK
@@ -25,25 +25,30 @@ def register(groups) -> None:
     p = cmds.add_parser("sim", help="a whole day in-process with the baseline, observations and rewards included")
     add_source(p, default="elsa")
     add_sim_options(p)
-    p.add_argument("--batch", type=int, default=1, help="scenarios stepped at once (test split; 1 = the real day)")
-    p.add_argument("--repeat", type=int, default=3, help="timed runs after one warm-up; the median is reported")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--batch", type=int, default=1,
+                   help="scenarios stepped at once (test split; 1 = the real day; default: %(default)s)")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="timed runs after one warm-up; the median is reported (default: %(default)s)")
+    add_json(p)
     p.set_defaults(func=_sim)
 
     p = cmds.add_parser("env", help="a whole day through ATCEnv with a random policy: inproc against NNG")
     add_source(p, default="elsa")
-    p.add_argument("--reward", default="medium", help="reward preset")
-    p.add_argument("--batch", type=int, default=1, help="scenarios per environment (test split)")
-    p.add_argument("--repeat", type=int, default=3, help="timed days per backend after one warm-up")
-    p.add_argument("--json", action="store_true")
+    add_reward(p)
+    p.add_argument("--batch", type=int, default=1, help="scenarios per environment (test split; default: %(default)s)")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="timed days per backend after one warm-up; the median is reported (default: %(default)s)")
+    add_json(p)
     p.set_defaults(func=_env)
 
     p = cmds.add_parser("kbsf", help="KBSF fit time and memory (k-means, kernels, policy iteration) after sampling")
     add_source(p, default="elsa")
-    p.add_argument("--samples", type=int, default=600_000)
-    p.add_argument("--states", type=int, default=1000)
-    p.add_argument("--width", type=float, default=3.0, help="kernel width (standardised units)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--samples", type=int, default=600_000,
+                   help="random-policy aircraft transitions to fit on (default: %(default)s, the paper's)")
+    p.add_argument("--states", type=int, default=1000,
+                   help="representative states, by k-means (default: %(default)s, the paper's)")
+    p.add_argument("--width", type=float, default=3.0, help="kernel width, standardised units (default: %(default)s)")
+    add_json(p)
     p.set_defaults(func=_kbsf)
 
 

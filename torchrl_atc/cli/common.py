@@ -11,12 +11,21 @@ def add_source(parser: argparse.ArgumentParser, default: str | None = None) -> N
         "--source",
         default=default,
         help="elsa, so6, so6:REGION (italy, iberia, box:LATMIN,LATMAX,LONMIN,LONMAX) or a file path"
-        + ("" if default else " (default: elsa when its file is in the data dir, else so6:italy)"),
+        + (" (default: %(default)s)" if default else " (default: elsa when its file is in the data dir, else so6:italy)"),
     )
 
 
+def add_reward(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reward", default="medium",
+                        help="reward preset: high, medium, low or conflict_only (default: %(default)s)")
+
+
+def add_json(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of aligned lines")
+
+
 def add_sim_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--reward", default="medium", help="reward preset: high, medium, low, conflict_only")
+    add_reward(parser)
     parser.add_argument(
         "--max-steps",
         type=int,

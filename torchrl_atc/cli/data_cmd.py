@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from torchrl_atc.cli.common import emit
+from torchrl_atc.cli.common import add_json, emit
 from torchrl_atc.data import data_dir, day_info, fetch, format_report, load_source
 
 
@@ -15,7 +15,7 @@ def register(groups) -> None:
 
     p = cmds.add_parser("info", help="flights, points, time span and traffic peaks of a day")
     p.add_argument("source", help="elsa, so6, so6:REGION or a file path")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json(p)
     p.set_defaults(func=_info)
 
 

@@ -7,7 +7,7 @@ and flies the first test scenario with the scheduled baseline, printing a summar
 
 from __future__ import annotations
 
-from torchrl_atc.cli.common import emit
+from torchrl_atc.cli.common import add_reward, emit
 from torchrl_atc.cli.sim_cmd import scenario_shifts
 from torchrl_atc.data import data_dir, day_info, ensure_default_source, load_source
 from torchrl_atc.sim import SimConfig, Simulator
@@ -16,7 +16,7 @@ from torchrl_atc.sim.rollout import rollout
 
 def register(groups) -> None:
     p = groups.add_parser("demo", help="load the reference day and fly a test scenario on schedule")
-    p.add_argument("--reward", default="medium", help="reward preset: high, medium, low, conflict_only")
+    add_reward(p)
     p.set_defaults(func=_demo)
 
 

@@ -18,9 +18,10 @@ def register(groups) -> None:
     p.add_argument("--out", default="logs/evaluation", help="where the table, JSON and figures go (default: %(default)s)")
     p.add_argument("--source", default=None, help="traffic (default: elsa when its file is in the data dir, else so6:italy)")
     p.add_argument("--seed", type=int, default=0, help="seed of the policies and scenario order (default: %(default)s)")
-    p.add_argument("--record", default=None, metavar="FILE", help="also write one method's days to this MCAP file")
+    p.add_argument("--record", default=None, metavar="FILE",
+                   help="also write one method's days to this MCAP file (default: none)")
     p.add_argument("--record-method", default=None, help="the method --record logs (default: the last of --methods)")
-    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--json", action="store_true", help="print the results as JSON instead of the Markdown table")
     p.set_defaults(func=_evaluate)
 
 

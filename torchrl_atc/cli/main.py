@@ -1,8 +1,10 @@
-"""The ``torchrl-atc`` command: one entry point over data, simulator and benchmarks.
+"""The ``torchrl-atc`` command: one entry point over data, simulator, training, evaluation and benchmarks.
 
-Each command group lives in its own module (``data_cmd``, ``sim_cmd``, ``bench``, ``demo``)
-and registers its sub-commands here; a command is a function of its parsed arguments that
-returns the process exit code.
+Each command group lives in its own module (``data_cmd``, ``sim_cmd``, ``train_cmd``,
+``evaluate_cmd``, ``bench``, ``demo``, ``logs_cmd``) and registers its sub-commands here; a
+command is a function of its parsed arguments that returns the process exit code. Building
+the parser imports nothing heavy (no torch): ``torchrl-atc --help`` answers at once. The
+commands that run a recipe (``train``, ``paper``) get every argument after their name.
 """
 
 from __future__ import annotations
@@ -10,23 +12,28 @@ from __future__ import annotations
 import argparse
 import sys
 
-from torchrl_atc.cli import bench, data_cmd, demo, evaluate_cmd, logs_cmd, sim_cmd
+from torchrl_atc.cli import bench, data_cmd, demo, evaluate_cmd, logs_cmd, sim_cmd, train_cmd
 from torchrl_atc.cli.errors import exit_code
+from torchrl_atc.cli.options import plain
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="torchrl-atc", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="torchrl-atc", description=plain(__doc__.splitlines()[0]))
     parser.add_argument(
         "--data-dir", default=None, help="where the real data lives (default: $TORCHRL_ATC_DATA or a user cache dir)"
     )
     groups = parser.add_subparsers(dest="group", required=True)
-    for module in (demo, data_cmd, sim_cmd, evaluate_cmd, bench, logs_cmd):
+    for module in (demo, data_cmd, sim_cmd, train_cmd, evaluate_cmd, bench, logs_cmd):
         module.register(groups)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, forwarded = parser.parse_known_args(argv)
+    if forwarded and not getattr(args, "forward", False):
+        parser.error(f"unrecognized arguments: {' '.join(forwarded)}")
+    args.forwarded = forwarded
     return exit_code("torchrl-atc", args.func, args)
 
 

@@ -9,12 +9,16 @@ at once, and options given explicitly win over it::
         frames: int = option(40_000, "environment steps to train on")
 
     cfg = parse(Config, argv, presets={"quick": ({"frames": 4_800}, "a one-minute run")})
+
+A caller may fix fields (``fixed={"method": "ddmarl"}``): they are set, and not offered as
+options; ``torchrl-atc train ddmarl`` is the PPO recipe with its method fixed so.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import types
 import typing
 from typing import Any
@@ -48,17 +52,33 @@ def _list_of(kind: type):
     return convert
 
 
+def plain(text: str | None) -> str | None:
+    """A docstring as a terminal shows it: reST's ``literals`` and :role:`targets` as plain words
+    (``:class:`~a.b.C``` reads ``C``)."""
+    if text is None:
+        return None
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", lambda m: m.group(1).rsplit(".", 1)[-1] if "~" in m.group(0)
+                  else m.group(1), text)
+    return text.replace("``", "")
+
+
 def parser_for(cls, description: str | None = None, presets: dict[str, tuple[dict, str]] | None = None,
-               parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    """An argument parser with one option per field of ``cls`` and one flag per preset."""
-    parser = parser or argparse.ArgumentParser(description=description,
+               parser: argparse.ArgumentParser | None = None, prog: str | None = None,
+               fixed: dict | None = None) -> argparse.ArgumentParser:
+    """An argument parser with one option per field of ``cls`` (but those ``fixed``) and one flag
+    per preset; ``description`` is shown as plain text (:func:`plain`)."""
+    parser = parser or argparse.ArgumentParser(prog=prog, description=plain(description),
                                                formatter_class=argparse.RawDescriptionHelpFormatter)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
+        if f.name in (fixed or {}):
+            continue
         kind, many = _kind(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         shown = ",".join(map(str, default)) if many else default
-        text = f.metadata.get("help", "")
+        text = f.metadata.get("help")
+        if not text:
+            raise TypeError(f"{cls.__name__}.{f.name} has no help text: declare it with option(default, help)")
         if "default" not in text:
             text += f" (default: {shown})"
         text = text.replace("%", "%%")
@@ -78,12 +98,12 @@ def parser_for(cls, description: str | None = None, presets: dict[str, tuple[dic
 
 
 def parse(cls, argv: list[str] | None = None, description: str | None = None,
-          presets: dict[str, tuple[dict, str]] | None = None):
+          presets: dict[str, tuple[dict, str]] | None = None, prog: str | None = None, fixed: dict | None = None):
     """An instance of ``cls`` from the command line ``argv`` (see :func:`parser_for`)."""
-    args = vars(parser_for(cls, description, presets).parse_args(argv))
+    args = vars(parser_for(cls, description, presets, prog=prog, fixed=fixed).parse_args(argv))
     values: dict = {}
     for preset, (preset_values, _) in (presets or {}).items():
         if args.pop(preset, False):
             values.update(preset_values)
     values.update(args)
-    return cls(**values)
+    return cls(**values | (fixed or {}))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from torchrl_atc.bridge import server
-from torchrl_atc.cli.common import add_sim_options, add_source, emit
+from torchrl_atc.cli.common import add_json, add_sim_options, add_source, emit
 from torchrl_atc.data import ScenarioSet, data_dir, default_source, load_source
 from torchrl_atc.sim import SimConfig, Simulator
 from torchrl_atc.sim.rollout import rollout
@@ -15,9 +15,11 @@ def register(groups) -> None:
     p = cmds.add_parser("run", help="fly scenarios on schedule (the paper's baseline) and sum up")
     add_source(p)
     add_sim_options(p)
-    p.add_argument("--split", default="test", help="scenario split: train, validation, test, or 'day' for the unshifted day")
-    p.add_argument("--scenarios", type=int, default=1, help="how many scenarios of the split, simulated as one batch")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--split", default="test",
+                   help="scenario split: train, validation, test, or 'day' for the unshifted day (default: %(default)s)")
+    p.add_argument("--scenarios", type=int, default=1,
+                   help="how many scenarios of the split, simulated as one batch (default: %(default)s)")
+    add_json(p)
     p.set_defaults(func=_run)
 
     p = cmds.add_parser("serve", help="serve simulator sessions over NNG (the bridge a TorchRL env talks to)")

@@ -5,9 +5,18 @@
 - :mod:`~torchrl_atc.evaluation.registry`: the methods by name, and how to load each;
 - :mod:`~torchrl_atc.evaluation.compare`: every method on the same scenarios (:func:`evaluate`);
 - :mod:`~torchrl_atc.evaluation.report`: Markdown tables, figures, training curves.
+
+Its names are imported on first use, so that reading the method registry (what the command
+line lists in its help) imports no torch.
 """
 
-from torchrl_atc.evaluation.days import DayScores, fly_days
-from torchrl_atc.evaluation.scoring import add_gains, score
+import importlib
 
-__all__ = ["DayScores", "add_gains", "fly_days", "score"]
+_HOMES = {"DayScores": "days", "fly_days": "days", "add_gains": "scoring", "score": "scoring"}
+__all__ = sorted(_HOMES)
+
+
+def __getattr__(name: str):
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_HOMES[name]}"), name)

@@ -11,15 +11,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import EnvBase
-
-from torchrl_atc.envs import ATCEnv
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
-from torchrl_atc.sim.planning import HORIZON
-from torchrl_atc.training.checkpoint import RunDir
+
+if TYPE_CHECKING:  # the module itself imports no torch: the command line reads its names
+    from tensordict.nn import TensorDictModuleBase
+    from torchrl.envs import EnvBase
+
+    from torchrl_atc.envs import ATCEnv
+    from torchrl_atc.training.checkpoint import RunDir
 
 
 @dataclass(frozen=True)
@@ -35,10 +36,14 @@ class Target:
     def env(self, **observe) -> ATCEnv:
         """An environment over the target's scenarios (``observe``: ``lookahead=True`` or
         ``plan_horizon=H`` for the references that need them)."""
+        from torchrl_atc.envs import ATCEnv
+
         return ATCEnv(self.source, split=self.split, scenarios=list(self.scenarios), num_scenarios=len(self.scenarios),
                       reward=self.preset, backend="spawn", timeout_s=600.0, **observe)
 
     def run(self, method: str) -> RunDir:
+        from torchrl_atc.training.checkpoint import RunDir
+
         return RunDir(self.runs, method, self.preset)
 
 
@@ -64,6 +69,7 @@ def _local_search(target: Target):
 
 def _planner(target: Target):
     from torchrl_atc.modules.reference import FollowPlan
+    from torchrl_atc.sim.planning import HORIZON
 
     return target.env(plan_horizon=HORIZON), FollowPlan()
 
@@ -100,7 +106,7 @@ METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
 PAPER_METHODS = ("baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble")
 """The paper's table, in its order: what ``torchrl-atc evaluate`` flies by default."""
 TABLE_METHODS = ("baseline", "speed_up", "slow_down", "local_search", "planner", "kbsf", "ppo", "ddmarl", "ensemble")
-"""What ``recipes/paper.py`` flies: the paper's methods, and the references that say what is
+"""What the paper recipe (``torchrl-atc paper``) flies: the paper's methods, and the references that say what is
 possible: the constant policies, and the planner that reads the simulator's future."""
 PAIRED = (("ensemble", "kbsf"), ("ensemble", "ppo"), ("ensemble", "speed_up"), ("kbsf", "speed_up"),
           ("ppo", "speed_up"), ("ppo", "ddmarl"))

@@ -81,7 +81,7 @@ class RewardWeights:
     # day), against the paper's 5.5 / 8.9 / 10.1 %; and on the paper's remark that in "high"
     # the baseline is close to optimal for learned policies. A first "high" of −0.02 gave
     # local search 5.8 %, but there flying "speed up" every step gained 7.1 %, so every
-    # far-sighted method learned to hurry (recipes/ablations.py, question "fuel"); at −0.04
+    # far-sighted method learned to hurry (the ablations recipe, question "fuel"); at −0.04
     # "speed up" gains only 1.0 %. In "medium" a sustained +10 m/s costs 1 per step and gains
     # 2.4 km of lateness per step, cumulatively.
     fuel_per_mps2: float = -0.01

@@ -6,5 +6,5 @@
 - :mod:`~torchrl_atc.training.checkpoint`: the run folder layout and the one save/load;
 - :mod:`~torchrl_atc.training.metrics`: what the loop logs per batch and per training day.
 
-The loop itself is ``recipes/ppo.py``, readable top to bottom.
+The loop itself is the recipe :mod:`torchrl_atc.recipes.ppo`, readable top to bottom.
 """

@@ -2,9 +2,10 @@
 
 A :class:`Method` says what differs between shared PPO ("deep MARL"), DD-MARL and the
 ensemble: the observation transforms of its environments, which observation keys get a
-masked ``ObservationNorm``, and its networks (:class:`Models`). The loop itself is
-``recipes/ppo.py``. Defined here, in the package, so that collector worker processes can
-import what they run, and evaluation can rebuild a trained method from its checkpoint.
+masked ``ObservationNorm``, and its networks (:class:`Models`). The loop itself is the
+recipe :mod:`torchrl_atc.recipes.ppo`. Defined here, below the recipes, so that collector
+worker processes can import what they run, and evaluation can rebuild a trained method from
+its checkpoint.
 """
 
 from __future__ import annotations
@@ -176,7 +177,7 @@ def ensemble(kbsf_policy: str | Path, deep_checkpoint: str | Path) -> Method:
 
 
 PPO_METHODS = ("ppo", "ddmarl", "ensemble")
-"""The methods trained by ``recipes/ppo.py``."""
+"""The methods trained by the PPO recipe (``torchrl-atc train ppo|ddmarl|ensemble``)."""
 FEATURE_SETS = {
     "all": (None, None),
     "straight": (tuple(n for n in LOCAL_FEATURES if not n.startswith("predicted_")), None),

@@ -12,11 +12,11 @@ servers on the simulation hosts yourself and pass their addresses:
     torchrl-atc sim serve --listen tcp://0.0.0.0:5555
     # on the learner, with `ray start --head` / `ray start --address=...` done beforehand
     # (with the variable exported, so the Ray workers have it too)
-    python recipes/collect_ray.py --servers tcp://sim-a:5555,tcp://sim-b:5555 --ray-address auto
+    python -m torchrl_atc.recipes.collect_ray --servers tcp://sim-a:5555,tcp://sim-b:5555 --ray-address auto
 
 Needs the optional extra: ``pip install -e '.[ray]'``.
 
-    python recipes/collect_ray.py --workers 2 --frames 200
+    python -m torchrl_atc.recipes.collect_ray --workers 2 --frames 200
 """
 
 from __future__ import annotations
@@ -29,10 +29,12 @@ from dataclasses import dataclass
 from functools import partial
 
 from torchrl_atc.bridge import auth
+from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.keys import MASK, REWARD
-from torchrl_atc.cli.errors import exit_code
+
+PROG = "python -m torchrl_atc.recipes.collect_ray"
 
 
 @dataclass
@@ -61,11 +63,12 @@ def make_env(url: str, source: str | None, split: str, seed: int) -> ATCEnv:
     return ATCEnv(source, split=split, backend="connect", url=url, seed=seed)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    """Collect with the settings of the command line ``argv``."""
     import ray
     from torchrl.collectors import Collector
 
-    args = parse(Config, argv, __doc__)
+    args = parse(Config, argv, __doc__, prog=prog)
     procs = []
     if args.servers:
         urls = args.servers
@@ -104,4 +107,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(exit_code("collect_ray.py", main, sys.argv[1:]))
+    sys.exit(exit_code(PROG, main))

@@ -1,18 +1,20 @@
 """PPO on a real day for the paper's three PPO-trained methods, with TorchRL's parts.
 
-    python recipes/ppo.py --quick                          # shared PPO ("deep MARL"), about a minute
-    python recipes/ppo.py --method ddmarl --reward conflict_only   # Brittain & Wei on their own reward
-    python recipes/ppo.py --method ensemble                # the arbitrator over KBSF and deep MARL
-    python recipes/ppo.py --frames 200000 --workers 2 --reward low
-    python recipes/ppo.py --resume                         # go on from the run's checkpoint
+    torchrl-atc train ppo --quick                     # shared PPO ("deep MARL"), about a minute
+    torchrl-atc train ddmarl --reward conflict_only   # Brittain & Wei on their own reward
+    torchrl-atc train ensemble                        # the arbitrator over KBSF and deep MARL
+    torchrl-atc train ppo --frames 200000 --workers 2 --reward low
+    torchrl-atc train ppo --resume                    # go on from the run's checkpoint
+
+``torchrl-atc train METHOD`` runs this recipe as ``python -m torchrl_atc.recipes.ppo --method METHOD``.
 
 - ``ppo``: one policy and one critic shared by every aircraft (2×256, tanh) over the local
   features, the nearest neighbours and the two geohash grids;
 - ``ddmarl``: Brittain & Wei's shared PPO over the ownship and its nearest intruders
   (``torchrl_atc/modules/ddmarl.py`` says which parts follow their paper);
 - ``ensemble``: the paper's Algorithm 2, a PPO arbitrator over the KBSF features choosing,
-  per aircraft and step, which frozen sub-policy acts (train ``recipes/kbsf.py`` and
-  ``ppo`` first); only its choice enters the PPO ratio.
+  per aircraft and step, which frozen sub-policy acts (``torchrl-atc train kbsf`` and
+  ``torchrl-atc train ppo`` first); only its choice enters the PPO ratio.
 
 Observations are normalised by TorchRL's ObservationNorm with statistics over real aircraft;
 padded slots are masked out of every loss term. The loop below reads top to bottom like
@@ -35,6 +37,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacem
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
+from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.keys import MASK
@@ -43,7 +46,8 @@ from torchrl_atc.modules.reference import ScheduledBaseline
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import DayTotals, batch_metrics
-from torchrl_atc.cli.errors import exit_code
+
+PROG = "python -m torchrl_atc.recipes.ppo"
 
 
 @dataclass
@@ -86,6 +90,7 @@ class Config:
 
 QUICK = dict(frames=4_800, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
 """The budget of ``--quick``: about a minute."""
+PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
 
 def train(cfg: Config) -> dict:
@@ -207,9 +212,12 @@ def train(cfg: Config) -> dict:
     return summary
 
 
-def main(argv: list[str] | None = None) -> dict:
-    return train(parse(Config, argv, __doc__, presets={"quick": (QUICK, "a budget that runs in about a minute")}))
+def main(argv: list[str] | None = None, prog: str = PROG, **fixed) -> int:
+    """Train with the settings of the command line ``argv``; ``fixed`` settings are not offered
+    as options (``torchrl-atc train ddmarl`` is ``method="ddmarl"``)."""
+    train(parse(Config, argv, __doc__, PRESETS, prog=prog, fixed=fixed))
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(exit_code("ppo.py", main, sys.argv[1:]))
+    sys.exit(exit_code(PROG, main))

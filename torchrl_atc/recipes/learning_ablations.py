@@ -1,12 +1,12 @@
 """What makes the learned methods learn: each change against the setting before it, seeded,
 on validation scenarios, in pairs.
 
-    python recipes/learning_ablations.py                        # every question, two seeds
-    python recipes/learning_ablations.py --only ppo_minibatch --seeds 0,1,2
-    python recipes/learning_ablations.py --quick --only kbsf_features   # a smoke run
+    python -m torchrl_atc.recipes.learning_ablations                        # every question, two seeds
+    python -m torchrl_atc.recipes.learning_ablations --only ppo_minibatch --seeds 0,1,2
+    python -m torchrl_atc.recipes.learning_ablations --quick --only kbsf_features   # a smoke run
 
-Each question compares variants of one recipe's settings (``recipes/ppo.py`` or
-``recipes/kbsf.py``), the first being the reference. Every variant trains once per seed,
+Each question compares variants of one recipe's settings (``ppo`` or ``kbsf``), the first
+being the reference. Every variant trains once per seed,
 then flies the first validation scenarios greedily (the test scenarios stay for the paper's
 table). The table gives each variant's reward per aircraft and losses of separation (means
 over seeds and scenarios), and its paired difference to the reference: the mean over seeds
@@ -25,10 +25,9 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import kbsf  # the sibling recipes
-import ppo
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.envs import ATCEnv
@@ -36,9 +35,11 @@ from torchrl_atc.evaluation import fly_days, score
 from torchrl_atc.evaluation.scoring import paired
 from torchrl_atc.keys import ACTIONS
 from torchrl_atc.modules.kbsf import KBSFPolicy
+from torchrl_atc.recipes import kbsf, ppo  # the sibling recipes
 from torchrl_atc.training import methods
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.cli.errors import exit_code
+
+PROG = "python -m torchrl_atc.recipes.learning_ablations"
 
 
 @dataclass(frozen=True)
@@ -174,10 +175,12 @@ def run(cfg: Config, command: str) -> dict:
     return results
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    """Answer the questions of the command line ``argv`` (results.md names it)."""
     argv = sys.argv[1:] if argv is None else argv
-    return run(parse(Config, argv, __doc__), "python recipes/learning_ablations.py" + "".join(f" {a}" for a in argv))
+    run(parse(Config, argv, __doc__, prog=prog), " ".join([prog, *argv]))
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(exit_code("learning_ablations.py", main, sys.argv[1:]))
+    sys.exit(exit_code(PROG, main))

@@ -1,13 +1,13 @@
 """The paper's whole pipeline on its own day, and its results table next to the paper's.
 
-    python recipes/paper.py              # every fuel preset, the full budgets (≤ 3 h on 2 cores)
-    python recipes/paper.py --quick      # the README's main command: a few minutes, medium fuel
-    python recipes/paper.py --ppo-frames 80000 --presets medium   # a bigger PPO budget, one preset
+    torchrl-atc paper              # every fuel preset, the full budgets (≤ 3 h on 2 cores)
+    torchrl-atc paper --quick      # the README's main command (make demo): a few minutes, medium fuel
+    torchrl-atc paper --ppo-frames 80000 --presets medium   # a bigger PPO budget, one preset
 
-For each fuel preset: KBSF (``recipes/kbsf.py``), then shared PPO, DD-MARL and the ensemble
-over the first two (``recipes/ppo.py --method ppo|ddmarl|ensemble``); then every method, the
-baseline, local search and the references (the constant policies, the planner) on the test
-scenarios, with the unavoidable losses of separation and paired comparisons. Writes
+``torchrl-atc paper`` runs this recipe as ``python -m torchrl_atc.recipes.paper``. For each
+fuel preset: KBSF (the recipe ``kbsf``), then shared PPO, DD-MARL and the ensemble over the
+first two (the recipe ``ppo`` with each method); then every method, the baseline, local
+search and the references (the constant policies, the planner) on the test scenarios, with the unavoidable losses of separation and paired comparisons. Writes
 <out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/), results.md (with the paper's gains beside
 ours, the command and the time it took), results.json, test_rewards.png,
 action_distribution.png, training_curves.png (read from the runs' logs), and rollouts.mcap
@@ -22,17 +22,17 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import kbsf  # the sibling recipes (TorchRL's sota-implementations import theirs the same way)
-import ppo
-
+from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.evaluation.compare import evaluate
 from torchrl_atc.evaluation.registry import TABLE_METHODS
 from torchrl_atc.evaluation.report import markdown, write
+from torchrl_atc.recipes import kbsf, ppo  # the sibling recipes
 from torchrl_atc.record import RolloutRecorder
 from torchrl_atc.training.methods import PPO_METHODS
-from torchrl_atc.cli.errors import exit_code
+
+PROG = "python -m torchrl_atc.recipes.paper"
 
 PAPER_GAINS = {
     "high": {"local_search": 5.5, "ppo": 3.6, "ensemble": 3.6, "ddmarl": 0.0},
@@ -91,10 +91,12 @@ def run(cfg: Config, command: str) -> dict:
     return results | {"training": training}  # each run's summary (its own summary.json holds it too)
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    """Run the pipeline with the settings of the command line ``argv`` (results.md names it)."""
     argv = sys.argv[1:] if argv is None else argv
-    return run(parse(Config, argv, __doc__), " ".join(["python recipes/paper.py", *argv]))
+    run(parse(Config, argv, __doc__, prog=prog), " ".join([prog, *argv]))
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(exit_code("paper.py", main, sys.argv[1:]))
+    sys.exit(exit_code(PROG, main))

@@ -1,14 +1,14 @@
 """Ablations: do our explanations of where the paper's ordering differs from ours hold?
 
-    python recipes/ablations.py                      # every question, full budgets
-    python recipes/ablations.py --quick --only band  # a smoke run of one question
+    python -m torchrl_atc.recipes.ablations                      # every question, full budgets
+    python -m torchrl_atc.recipes.ablations --quick --only band  # a smoke run of one question
 
 docs/results/paper/README.md explains three differences between our table and the paper's.
 Each question below tests one, on the scenarios of the paper's table (the first 30 test
 scenarios of the day) with the methods that need no deep training: the baseline, the
 constant policies "speed up" and "slow down", local search, and KBSF at the paper's budget
 (600,000 random-policy samples, 1,000 states) at several kernel widths, plus the width the
-validation scenarios pick (as recipes/kbsf.py does).
+validation scenarios pick (as the kbsf recipe does).
 
 - ``width``: is KBSF at the width the validation picks (10) only "always speed up"? Every
   width's test score and action mix next to the constant policies, medium and low fuel.
@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
 
+from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.envs import ATCEnv
@@ -38,7 +39,8 @@ from torchrl_atc.evaluation.report import table
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions
-from torchrl_atc.cli.errors import exit_code
+
+PROG = "python -m torchrl_atc.recipes.ablations"
 
 
 @dataclass(frozen=True)
@@ -155,10 +157,12 @@ def run(cfg: Config, command: str) -> dict:
     return results
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    """Answer the questions of the command line ``argv`` (results.md names it)."""
     argv = sys.argv[1:] if argv is None else argv
-    return run(parse(Config, argv, __doc__), "python recipes/ablations.py" + "".join(f" {a}" for a in argv))
+    run(parse(Config, argv, __doc__, prog=prog), " ".join([prog, *argv]))
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(exit_code("ablations.py", main, sys.argv[1:]))
+    sys.exit(exit_code(PROG, main))

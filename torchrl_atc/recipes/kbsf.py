@@ -1,8 +1,10 @@
 """KBSF on a real day, end to end: collect → fit → grid search → save → evaluate.
 
-    python recipes/kbsf.py                 # the paper's budget: 600,000 samples, 1,000 states
-    python recipes/kbsf.py --quick         # a one-minute smoke run
-    python recipes/kbsf.py --reward low --widths 1,3,10
+    torchrl-atc train kbsf                 # the paper's budget: 600,000 samples, 1,000 states
+    torchrl-atc train kbsf --quick         # a one-minute smoke run
+    torchrl-atc train kbsf --reward low --widths 1,3,10
+
+``torchrl-atc train kbsf`` runs this recipe as ``python -m torchrl_atc.recipes.kbsf``.
 
 1. Collect transitions of a behaviour policy (random, as the paper) on training scenarios (a TorchRL Collector).
 2. Standardise the KBSF features and pick representative states by k-means.
@@ -25,16 +27,18 @@ from functools import partial
 import torch
 from tqdm import tqdm
 
+from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
-from torchrl_atc.modules.reference import ConstantAction, LocalSearch, Perturbed, ScheduledBaseline
 from torchrl_atc.modules.kbsf import FEATURE_SETS
+from torchrl_atc.modules.reference import ConstantAction, LocalSearch, Perturbed, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions, width_grid
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.cli.errors import exit_code
+
+PROG = "python -m torchrl_atc.recipes.kbsf"
 
 
 @dataclass
@@ -64,6 +68,7 @@ class Config:
 
 QUICK = dict(samples=40_000, states=150, widths=[1.0, 3.0, 10.0], validation_scenarios=2, collect_scenarios=8)
 """The budget of ``--quick``: about a minute."""
+PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
 
 def fit(cfg: Config) -> dict:
@@ -141,9 +146,11 @@ def behaviour(cfg: Config):
     return Perturbed(base, cfg.epsilon, cfg.seed)
 
 
-def main(argv: list[str] | None = None) -> dict:
-    return fit(parse(Config, argv, __doc__, presets={"quick": (QUICK, "a budget that runs in about a minute")}))
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    """Fit with the settings of the command line ``argv``."""
+    fit(parse(Config, argv, __doc__, PRESETS, prog=prog))
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(exit_code("kbsf.py", main, sys.argv[1:]))
+    sys.exit(exit_code(PROG, main))

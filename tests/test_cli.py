@@ -1,0 +1,140 @@
+"""The ``torchrl-atc`` command explains itself: every option of every command and recipe has a
+help text and shows its default, the recipes train from the installed package, and the
+parser is built without importing torch."""
+
+import argparse
+import importlib
+import pkgutil
+import re
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from torchrl_atc import recipes
+from torchrl_atc.cli.main import build_parser, main
+from torchrl_atc.cli.options import parser_for, plain
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def recipe_parser(module, prog: str | None = None, fixed: dict | None = None) -> argparse.ArgumentParser:
+    """The parser a recipe's ``main`` builds."""
+    return parser_for(module.Config, module.__doc__, getattr(module, "PRESETS", None), prog=prog, fixed=fixed)
+
+
+def parsers(parser: argparse.ArgumentParser, path: str = "torchrl-atc"):
+    """(command, parser) of ``parser`` and of every sub-command under it; a command that runs a
+    recipe (``train ppo``, ``paper``) stands for the recipe's parser."""
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                if sub.get_default("forward"):
+                    module = importlib.import_module(f"torchrl_atc.recipes.{sub.get_default('recipe')}")
+                    sub = recipe_parser(module, sub.get_default("prog"), sub.get_default("fixed"))
+                yield from parsers(sub, f"{path} {name}")
+
+
+def every_parser():
+    yield from parsers(build_parser())
+    for info in pkgutil.iter_modules(recipes.__path__):
+        module = importlib.import_module(f"torchrl_atc.recipes.{info.name}")
+        yield f"python -m {module.__name__}", recipe_parser(module)
+
+
+def test_every_option_of_every_command_and_recipe_has_help_and_shows_its_default():
+    wrong, seen = [], set()
+    for command, parser in every_parser():
+        seen.add(command)
+        text = parser.format_help()
+        if "``" in text or re.search(r":[a-z]+:`", text):
+            wrong.append(f"{command}: reST markup in its help")
+        for action in parser._actions:
+            if isinstance(action, (argparse._HelpAction, argparse._SubParsersAction)):
+                continue
+            name = f"{command} {'/'.join(action.option_strings) or action.dest}"
+            if not action.help or action.help == argparse.SUPPRESS:
+                wrong.append(f"{name}: no help")
+            elif action.option_strings and action.nargs != 0 and "default" not in action.help:
+                wrong.append(f"{name}: its help does not show the default")  # flags are off by default
+    assert not wrong, "\n".join(wrong)
+    assert {"torchrl-atc train ppo", "torchrl-atc train ensemble", "torchrl-atc paper", "torchrl-atc sim serve",
+            "python -m torchrl_atc.recipes.learning_ablations"} <= seen
+
+
+def test_an_option_without_help_is_refused_when_its_parser_is_built():
+    from dataclasses import dataclass, field
+
+    @dataclass
+    class Config:
+        frames: int = field(default=1)
+
+    with pytest.raises(TypeError, match="Config.frames has no help text"):
+        parser_for(Config)
+
+
+def test_train_and_paper_show_the_recipes_own_options(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "ddmarl", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert exit_.value.code == 0 and text.startswith("usage: torchrl-atc train ddmarl ")
+    assert "--minibatch-of STR what a minibatch samples" in text and "--quick a budget" in text
+    assert "--method STR" not in text  # the sub-command fixed it
+    with pytest.raises(SystemExit):
+        main(["paper", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert text.startswith("usage: torchrl-atc paper ") and "--ppo-frames INT" in text
+    assert "``" not in text and "torchrl-atc paper --quick" in text  # the recipe's docstring, as plain text
+
+
+def test_a_train_sub_command_fixes_the_recipes_method(monkeypatch):
+    from torchrl_atc.recipes import ppo
+
+    seen = []
+    monkeypatch.setattr(ppo, "train", seen.append)
+    assert main(["train", "ensemble", "--frames", "320", "--reward", "low"]) == 0
+    assert (seen[0].method, seen[0].frames, seen[0].reward) == ("ensemble", 320, "low")
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "ensemble", "--method", "ppo"])  # not an option of a fixed method
+    assert exit_.value.code == 2
+
+
+def test_options_a_command_does_not_have_are_refused(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["demo", "--frames", "3"])
+    assert exit_.value.code == 2 and "unrecognized arguments: --frames 3" in capsys.readouterr().err
+
+
+def test_plain_turns_rest_into_what_a_terminal_shows():
+    assert plain("``torchrl-atc train`` and :class:`~torchrl_atc.training.checkpoint.RunDir`, "
+                 ":func:`torchrl_atc.evaluation.fly_days`") == (
+        "torchrl-atc train and RunDir, torchrl_atc.evaluation.fly_days")
+
+
+def test_the_parser_is_built_without_importing_torch():
+    code = ("import sys; from torchrl_atc.cli.main import build_parser; build_parser().format_help(); "
+            "print(sorted(m for m in ('torch', 'tensordict', 'torchrl', 'torchrl_atc.recipes') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
+def test_a_wheel_of_the_tree_holds_the_recipes_and_the_command(tmp_path):
+    tree = tmp_path / "tree"
+    tree.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(REPO / name, tree / name)
+    shutil.copytree(REPO / "torchrl_atc", tree / "torchrl_atc", ignore=shutil.ignore_patterns("__pycache__"))
+    done = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                           "-w", str(tmp_path / "dist"), str(tree)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    (wheel,) = (tmp_path / "dist").glob("torchrl_atc-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    expected = {f"torchrl_atc/recipes/{info.name}.py" for info in pkgutil.iter_modules(recipes.__path__)}
+    assert len(expected) == 6 and expected | {"torchrl_atc/recipes/__init__.py"} <= names
+    entry_points = next(n for n in names if n.endswith(".dist-info/entry_points.txt"))
+    assert "torchrl-atc = torchrl_atc.cli.main:main" in zipfile.ZipFile(wheel).read(entry_points).decode()
