@@ -52,9 +52,27 @@ def test_evaluate_names_every_missing_run_before_flying_anything(tmp_path, capsy
                 "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1  # one line
-    for run in ("kbsf/medium/kbsf.pt", "kbsf/low/kbsf.pt", "ensemble/low/checkpoint.pt", "ppo/medium/checkpoint.pt"):
-        assert str(tmp_path / run) in err
-    assert not (tmp_path / "out").exists()
+    named = [err.index(str(tmp_path / run)) for run in ("kbsf/medium/kbsf.pt", "kbsf/low/kbsf.pt",
+                                                         "ppo/medium/checkpoint.pt", "ensemble/low/checkpoint.pt")]
+    assert named == sorted(named)  # in the order they are to be trained
+    for method, preset in (("kbsf", "low"), ("ppo", "medium"), ("ensemble", "medium")):
+        assert f"(torchrl-atc train {method} --reward {preset} --runs {tmp_path})" in err
+    assert "ddmarl" not in err and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--reward", "medium,hgih"], "unknown reward presets hgih; choose from"),
+    (["--split", "tset"], "unknown split 'tset'; choose from train, validation, test"),
+    (["--episodes", "31"], "episodes must be 1 to 30 (the scenarios of test), got 31"),
+    (["--record-method", "kbsf"], "--record-method names the method that --record FILE logs"),
+    (["--record", "x.mcap", "--record-method", "ppo"], "the method to record must be one of those flown"),
+])
+def test_evaluate_refuses_a_mistake_in_one_line_before_anything_runs(argv, message, tmp_path, capsys):
+    code = cli(["evaluate", "--methods", "baseline,kbsf", "--runs", str(tmp_path), "--out", str(tmp_path / "out"),
+                *argv])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "x.mcap").exists()
 
 
 def test_evaluate_refuses_an_unknown_method_in_one_line(capsys):

@@ -10,11 +10,11 @@ def register(groups) -> None:
 
     p = groups.add_parser("evaluate", help="compare methods on held-out scenarios (table, JSON, figures)")
     p.add_argument("--methods", default=",".join(PAPER_METHODS),
-                   help=f"comma-separated, of {', '.join(METHODS)} (default: the paper's table)")
+                   help=f"comma-separated, of {', '.join(METHODS)} (default: %(default)s, the paper's table)")
     p.add_argument("--reward", default="high,medium,low", help="comma-separated reward presets (default: %(default)s)")
     p.add_argument("--split", default="test", help="scenario split (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=30, help="scenarios of the split, flown at once (default: %(default)s)")
-    p.add_argument("--runs", default="logs", help="where the recipes wrote kbsf/, ppo/, ddmarl/, ensemble/ (default: %(default)s)")
+    p.add_argument("--runs", default="logs", help="where torchrl-atc train wrote its runs: kbsf/, ppo/, ddmarl/, ensemble/ (default: %(default)s)")
     p.add_argument("--out", default="logs/evaluation", help="where the table, JSON and figures go (default: %(default)s)")
     p.add_argument("--source", default=None, help="traffic (default: elsa when its file is in the data dir, else so6:italy)")
     p.add_argument("--seed", type=int, default=0, help="seed of the policies and scenario order (default: %(default)s)")
@@ -32,10 +32,10 @@ def _evaluate(args) -> int:
     from torchrl_atc.record import RolloutRecorder
 
     methods, presets = args.methods.split(","), args.reward.split(",")
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be at least 1, got {args.episodes}")
-    check(methods, presets, args.runs)
+    if args.record_method and not args.record:
+        raise ValueError("--record-method names the method that --record FILE logs: give --record too")
     recorder, record = None, args.record_method or methods[-1]
+    check(methods, presets, args.runs, args.split, args.episodes, record if args.record else None)
     if args.record:
         recorder = RolloutRecorder(args.record, {"policy": record, "split": args.split, "seed": args.seed,
                                                  "episodes": args.episodes, "presets": presets})

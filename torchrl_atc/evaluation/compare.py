@@ -24,9 +24,7 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
     day read on this machine) and every row also gets its avoidable ones."""
     from tqdm import tqdm
 
-    check(methods, presets, Path(runs))
-    if recorder is not None and record not in methods:
-        raise ValueError(f"record= must name one of the methods flown ({', '.join(methods)}), not {record!r}")
+    check(methods, presets, Path(runs), split, episodes, record if recorder is not None else None)
     scenarios = tuple(range(episodes))
     results: dict = {"split": split, "episodes": episodes, "presets": {}}
     if headroom:

@@ -113,30 +113,68 @@ PAIRED = (("ensemble", "kbsf"), ("ensemble", "ppo"), ("ensemble", "speed_up"), (
 """The paired comparisons that reports give, where both methods were flown."""
 
 
-def run_files(method: str, runs: Path, preset: str) -> list[Path]:
-    """The files of training runs a method needs to be evaluated (none for untrained ones):
-    an ensemble's sub-policies are those its run recorded, else the same preset's runs."""
+TRAINED_BY = {"kbsf": "kbsf", "ppo": "ppo", "ddmarl": "ppo", "ensemble": "ppo"}
+"""The methods that need a training run, in the order they are trained (the ensemble needs
+the kbsf and ppo runs), and the recipe of each: ``torchrl-atc train METHOD`` runs it."""
+
+
+def run_files(method: str, runs: Path, preset: str) -> list[tuple[Path, str]]:
+    """(file, the method whose training writes it) of every training run ``method`` needs to be
+    evaluated (none for untrained ones): an ensemble's sub-policies are those its run recorded,
+    else the same preset's runs."""
+    from torchrl_atc.training.checkpoint import RunDir
     from torchrl_atc.training.methods import parts_of
 
     if method == "kbsf":
-        return [RunDir(runs, "kbsf", preset).policy]
+        return [(RunDir(runs, "kbsf", preset).policy, "kbsf")]
     if method == "ensemble":
         run = RunDir(runs, "ensemble", preset)
         parts = parts_of(run)
-        return [run.checkpoint, Path(parts.get("deep_checkpoint", RunDir(runs, "ppo", preset).checkpoint)),
-                Path(parts.get("kbsf_policy", RunDir(runs, "kbsf", preset).policy))]
+        return [(Path(parts.get("kbsf_policy", RunDir(runs, "kbsf", preset).policy)), "kbsf"),
+                (Path(parts.get("deep_checkpoint", RunDir(runs, "ppo", preset).checkpoint)), "ppo"),
+                (run.checkpoint, "ensemble")]
     if method in ("ppo", "ddmarl"):
-        return [RunDir(runs, method, preset).checkpoint]
+        return [(RunDir(runs, method, preset).checkpoint, method)]
     return []
 
 
-def check(methods: list[str], presets: list[str], runs: Path) -> None:
-    """Raise one error naming every unknown method and every missing run file, before
-    anything is flown."""
+def train_command(method: str, preset: str, path: Path) -> str:
+    """The command that writes ``path``, a run file of ``method`` on ``preset``; a file outside
+    the runs layout (an ensemble's recorded sub-policy) is only named."""
+    if path.parent.name != preset or path.parent.parent.name != method:
+        return f"a {method} run recorded by the ensemble's run"
+    return f"torchrl-atc train {method} --reward {preset} --runs {path.parents[2]}"
+
+
+def check_target(presets: list[str], split: str, episodes: int) -> None:
+    """Raise one error for an unknown reward preset or split, or more episodes than the split has."""
+    from torchrl_atc.data.scenarios import SPLITS
+    from torchrl_atc.sim.config import REWARD_PRESETS
+
+    unknown = [p for p in presets if p not in REWARD_PRESETS]
+    if unknown:
+        raise ValueError(f"unknown reward presets {', '.join(unknown)}; choose from {', '.join(REWARD_PRESETS)}")
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
+    if not 1 <= episodes <= SPLITS[split][1]:
+        raise ValueError(f"episodes must be 1 to {SPLITS[split][1]} (the scenarios of {split}), got {episodes}")
+
+
+def check(methods: list[str], presets: list[str], runs: Path, split: str = "test", episodes: int = 1,
+          record: str | None = None) -> None:
+    """Raise one error, before anything is flown, for an unknown method, preset or split, a
+    method to ``record`` that is not flown, or missing run files: every one of them, each with
+    the command that writes it, in the order they are to be trained."""
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {', '.join(unknown)}; choose from {', '.join(METHODS)}")
-    missing = sorted({str(p) for m in methods for preset in presets for p in run_files(m, Path(runs), preset)
-                      if not p.is_file()})
-    if missing:
-        raise FileNotFoundError(f"missing trained runs under {runs} (run the recipes first): {', '.join(missing)}")
+    check_target(presets, split, episodes)
+    if record is not None and record not in methods:
+        raise ValueError(f"the method to record must be one of those flown ({', '.join(methods)}), not {record!r}")
+    order = list(TRAINED_BY)
+    needed = {(order.index(trainer), presets.index(preset), str(path)): train_command(trainer, preset, path)
+              for m in methods for preset in presets for path, trainer in run_files(m, Path(runs), preset)
+              if not path.is_file()}
+    if needed:
+        missing = "; ".join(f"{path} ({command})" for (_, _, path), command in sorted(needed.items()))
+        raise FileNotFoundError(f"missing trained runs, to train in this order: {missing}")

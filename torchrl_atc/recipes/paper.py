@@ -26,7 +26,7 @@ from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.evaluation.compare import evaluate
-from torchrl_atc.evaluation.registry import TABLE_METHODS
+from torchrl_atc.evaluation.registry import TABLE_METHODS, check_target
 from torchrl_atc.evaluation.report import markdown, write
 from torchrl_atc.recipes import kbsf, ppo  # the sibling recipes
 from torchrl_atc.record import RolloutRecorder
@@ -63,6 +63,7 @@ def run(cfg: Config, command: str) -> dict:
     """Train every method of every preset, evaluate them all on the test scenarios, report."""
     if cfg.quick:
         cfg = replace(cfg, **QUICK)
+    check_target(cfg.presets, "test", cfg.episodes)  # before hours of training, not after
     start = time.perf_counter()
     source = ensure_default_source(cfg.data_dir)
     print(f"traffic: {source}")
