@@ -1,13 +1,16 @@
 """The recipes' quick settings run end to end and leave what they promise."""
 
 import json
+import sys
 
+import numpy as np
 import pytest
 import torch
 
+from torchrl_atc.cli.main import main as cli
 from torchrl_atc.cli.options import parse
 from torchrl_atc.modules.kbsf import KBSFPolicy
-from torchrl_atc.recipes import ablations, kbsf, learning_ablations, paper
+from torchrl_atc.recipes import ablations, kbsf, learning_ablations, paper, ppo
 from torchrl_atc.record import read_steps
 from torchrl_atc.training.checkpoint import RunDir
 
@@ -39,6 +42,31 @@ def test_recipe_options_come_from_the_config_with_help_and_presets(capsys):
     with pytest.raises(SystemExit):
         kbsf.main(["--states", "many"])
     assert "invalid int value: 'many'" in capsys.readouterr().err
+
+
+def test_the_csv_logger_of_a_run_is_torchrls_and_reads_back(tmp_path):
+    run = RunDir(tmp_path, "ppo", "medium").create()
+    logger = run.logger("csv")
+    for step, value in ((0, -650.0), (160, -640.5)):
+        logger.log_scalar("day_reward_per_aircraft", value, step=step)
+    assert type(logger).__name__ == "CSVLogger"
+    assert np.array_equal(run.scalars("day_reward_per_aircraft"), [[0, -650.0], [160, -640.5]])
+
+
+@pytest.mark.parametrize("method, work", [("ppo", (ppo.methods, "build")), ("kbsf", (kbsf, "collect_transitions"))])
+def test_a_logger_whose_package_is_missing_is_one_line_before_any_work(method, work, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "wandb", None)  # not installed, even where it is
+
+    def started(*args, **kwargs):
+        raise AssertionError("training started")
+
+    monkeypatch.setattr(*work, started)
+    assert cli(["train", method, "--logger", "wandb", "--runs", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == (
+        "torchrl-atc: error: the wandb logger needs the wandb package, which is not installed: pip install wandb\n")
+    with pytest.raises(SystemExit):
+        cli(["train", method, "--logger", "neptune"])
+    assert "argument --logger: invalid choice: 'neptune'" in capsys.readouterr().err
 
 
 @pytest.mark.slow  # about a minute each; the default suite must stay under 15 min on 2 cores

@@ -37,6 +37,7 @@ from torchrl_atc.modules.reference import ConstantAction, LocalSearch, Perturbed
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions, width_grid
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
+from torchrl_atc.training.metrics import LOGGERS
 
 PROG = "python -m torchrl_atc.recipes.kbsf"
 
@@ -63,7 +64,8 @@ class Config:
                             choices=("random", "speed_up", "local_search"))
     epsilon: float = option(0.5, "share of random actions of a speed_up or local_search behaviour")
     seed: int = option(0, "seed of everything random")
-    logger: str = option("csv", "TorchRL logger: csv, tensorboard, wandb or mlflow")
+    logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
+                                "package installed", choices=tuple(LOGGERS))
 
 
 QUICK = dict(samples=40_000, states=150, widths=[1.0, 3.0, 10.0], validation_scenarios=2, collect_scenarios=8)
@@ -74,7 +76,7 @@ PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 def fit(cfg: Config) -> dict:
     """Collect, fit every width, keep the best on validation; returns the summary."""
     run = RunDir(cfg.runs, "kbsf", cfg.reward).create()
-    logger = run.logger(cfg.logger)
+    logger = run.logger(cfg.logger)  # first: a logger whose package is missing is refused before any work
     torch.manual_seed(cfg.seed)
 
     # 1. transitions of the behaviour policy (random by default) on training scenarios

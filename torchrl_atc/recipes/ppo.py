@@ -45,7 +45,7 @@ from torchrl_atc.modules.ppo import aircraft_transitions, normalise_advantage, p
 from torchrl_atc.modules.reference import ScheduledBaseline
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.training.metrics import DayTotals, batch_metrics
+from torchrl_atc.training.metrics import LOGGERS, DayTotals, batch_metrics
 
 PROG = "python -m torchrl_atc.recipes.ppo"
 
@@ -84,7 +84,8 @@ class Config:
     seed: int = option(0, "seed of everything random")
     threads: int = option(1, "torch threads of the learner: the simulator servers run in processes of their own, "
                              "and small networks gain nothing from more")
-    logger: str = option("csv", "TorchRL logger: csv, tensorboard, wandb or mlflow")
+    logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
+                                "package installed", choices=tuple(LOGGERS))
     resume: bool = option(False, "continue from the run's checkpoint")
 
 
@@ -96,6 +97,7 @@ PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 def train(cfg: Config) -> dict:
     """Train ``cfg.method`` with PPO, checkpointing every iteration; returns the summary."""
     run = RunDir(cfg.runs, cfg.method, cfg.reward).create()
+    logger = run.logger(cfg.logger)  # first: a logger whose package is missing is refused before any work
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     method = methods.build(cfg.method, cfg.runs, cfg.reward, cfg.kbsf, cfg.deep, cfg.features)
@@ -139,7 +141,6 @@ def train(cfg: Config) -> dict:
     capacity = frames_per_batch * (n_slots if cfg.minibatch_of == "aircraft" else 1)
     buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), sampler=SamplerWithoutReplacement(),
                           batch_size=cfg.minibatch)
-    logger = run.logger(cfg.logger)
     days = DayTotals(cfg.scenarios_per_env * cfg.workers, n_flights, cfg.reward_scale)
 
     timing = {"collect_seconds": 0.0, "update_seconds": 0.0, "aircraft_steps": 0}

@@ -60,10 +60,14 @@ class RunDir:
         return self
 
     def logger(self, kind: str = "csv"):
-        """A TorchRL logger writing under this run (``csv``, ``tensorboard``, ``wandb``...,
-        whatever :func:`torchrl.record.loggers.get_logger` takes)."""
+        """A TorchRL logger writing under this run: one of
+        :data:`~torchrl_atc.training.metrics.LOGGERS`, through
+        :func:`torchrl.record.loggers.get_logger` (an error first if its package is missing)."""
         from torchrl.record.loggers import get_logger
 
+        from torchrl_atc.training.metrics import check_logger
+
+        check_logger(kind)
         return get_logger(kind, logger_name=str(self.path), experiment_name=self.method)
 
     def scalars(self, name: str) -> np.ndarray | None:

@@ -1,11 +1,28 @@
-"""What the training loop logs about each batch it collected (per aircraft, padded slots excluded)."""
+"""What the training loop logs about each batch it collected (per aircraft, padded slots
+excluded), and the TorchRL loggers it can log to."""
 
 from __future__ import annotations
+
+import importlib.util
 
 import torch
 from tensordict import TensorDictBase
 
 from torchrl_atc.keys import ACTION, ACTIONS, EVENT_VALUES, EVENTS, MASK, REWARD, REWARD_TERM_VALUES, REWARD_TERMS
+
+LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
+"""The loggers of :func:`torchrl.record.loggers.get_logger` a run can write to, and the pip
+package each needs besides torchrl (the CSV logger needs none)."""
+
+
+def check_logger(kind: str) -> None:
+    """Raise one error for a logger that is not one of :data:`LOGGERS`, or whose package is not
+    installed; a recipe calls it before any work."""
+    if kind not in LOGGERS:
+        raise ValueError(f"unknown logger {kind!r}; choose from {', '.join(LOGGERS)}")
+    package = LOGGERS[kind]
+    if package is not None and importlib.util.find_spec(package) is None:
+        raise ValueError(f"the {kind} logger needs the {package} package, which is not installed: pip install {package}")
 
 
 class DayTotals:
