@@ -1,6 +1,7 @@
 """``torchrl-atc evaluate``: every method on the same held-out scenarios, with its figures."""
 
 import json
+import re
 
 import pytest
 
@@ -95,3 +96,18 @@ def test_an_ensemble_is_evaluated_with_the_sub_policies_it_was_trained_with(trai
     both = [evaluate(["ensemble"], ["medium"], "validation", 1, root, progress=False)["presets"]["medium"]["ensemble"]
             for root in (runs, alone)]
     assert both[0]["per_scenario"] == both[1]["per_scenario"]
+
+
+def test_evaluate_shows_a_bar_per_method_over_the_days_on_stderr(synthetic_day, tmp_path, capsys):
+    from torchrl_atc.evaluation.compare import evaluate
+
+    results = evaluate(["baseline", "speed_up"], ["medium"], "validation", 2, tmp_path, synthetic_day)
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    bars = captured.err.replace("\r", "\n")
+    for label in ("unavoidable losses of separation: 100%", "medium baseline: 100%", "medium speed_up: 100%"):
+        assert label in bars
+    assert re.search(r"2/2 \[.*, step \d+\]", bars)  # days, and the step reached beside them
+    assert len(results["presets"]["medium"]["speed_up"]["per_scenario"]) == 2
+    evaluate(["baseline"], ["medium"], "validation", 1, tmp_path, synthetic_day, progress=False)
+    assert capsys.readouterr().err == ""

@@ -1,5 +1,6 @@
 """KBSF: the kernels, the MDP solve, the policy module, and policies that beat the baselines."""
 
+import re
 from functools import partial
 
 import pytest
@@ -190,3 +191,13 @@ def test_a_perturbed_policy_takes_random_actions_at_its_rate():
     share = torch.bincount(action.flatten(), minlength=3).double() / action.numel()
     # 70 % speed up, and the random 30 % spread evenly over the three actions
     assert share.tolist() == pytest.approx([0.1, 0.1, 0.8], abs=0.01)
+
+
+def test_the_collection_bar_counts_aircraft_transitions_up_to_the_request(synthetic_day, capsys):
+    from torchrl_atc.objectives.kbsf import collect_transitions
+
+    make_env = partial(ATCEnv, synthetic_day, split="train", num_scenarios=2, backend="inproc")
+    samples = collect_transitions(make_env, 300, frames_per_batch=20, progress=True)
+    bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
+    collected = int(re.search(r"([\d,]+) collected, 300 drawn from them", bar).group(1).replace(",", ""))
+    assert len(samples) == 300 < collected and " 300/300 [" in bar  # the surplus beside, not in, the count

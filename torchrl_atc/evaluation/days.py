@@ -50,10 +50,15 @@ class DayScores:
 
 
 @torch.no_grad()
-def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None, on_step=None) -> DayScores:
+def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None, on_step=None,
+             progress: str | None = None) -> DayScores:
     """Reset ``env`` (seeding it first if ``seed`` is given) and fly every scenario's day once;
     ``on_step`` (a callable taking each step's TensorDict, e.g. a bound
-    :meth:`~torchrl_atc.record.RolloutRecorder.record`) logs every step."""
+    :meth:`~torchrl_atc.record.RolloutRecorder.record`) logs every step. ``progress``: the
+    description of a bar over the days (on stderr, the 4-min step reached beside it), none
+    when None."""
+    from tqdm import tqdm
+
     if seed is not None:
         env.set_seed(seed)
         torch.manual_seed(seed)
@@ -68,6 +73,7 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
     aircraft_steps = torch.zeros(b, dtype=torch.int64)
     lateness = torch.zeros(b, dtype=torch.float64)
     arbitration = arbitration_differ = None
+    bar, steps = tqdm(total=b, desc=progress, unit="day", disable=progress is None), 0
     while running.any():
         td = policy(td)
         mask = td.get(MASK) & running[:, None]
@@ -97,7 +103,12 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
         reward += (nxt.get(REWARD).squeeze(-1) * live).sum(1).double()
         terms += (nxt.get(REWARD_TERM_VALUES) * live[..., None]).sum(1).double()
         events += (nxt.get(EVENT_VALUES).double() * live[..., None]).sum(1)
-        running &= ~nxt.get("done").reshape(-1)
+        ended = running & nxt.get("done").reshape(-1)
+        running &= ~ended
+        steps += 1
+        bar.set_postfix_str(f"step {steps}", refresh=False)
+        bar.update(int(ended.sum()))
         td = root
+    bar.close()
     return DayScores(scenario, reward, terms, events, actions, aircraft_steps, lateness, arbitration,
                      arbitration_differ)

@@ -50,32 +50,46 @@ def _fly(sim: Simulator, shifts: np.ndarray, ahead: np.ndarray | None):
     return np.concatenate(pairs), np.concatenate(agents)
 
 
-def unavoidable_conflicts(plans: FlightPlans, shifts_s: np.ndarray, config: SimConfig | None = None) -> dict:
+def unavoidable_conflicts(plans: FlightPlans, shifts_s: np.ndarray, config: SimConfig | None = None,
+                          progress: str | None = None) -> dict:
     """Per scenario of ``shifts_s`` [B, F]: the schedule's losses of separation
     (aircraft-steps, as evaluation counts them), the unavoidable ones among them, and which
-    aircraft-steps those are."""
+    aircraft-steps those are. ``progress``: the description of a bar over the whole-day runs
+    (on stderr), none when None."""
+    from tqdm import tqdm
+
     sim = Simulator(plans, config or SimConfig())
     sim.observing = False  # the runs only need who is where, not what each aircraft sees
     shifts = np.atleast_2d(shifts_s)
     n_f, n_b = plans.n_flights, len(shifts)
     n = n_f * n_b
     flights = np.arange(n_f)
-    keys, agents = _fly(sim, shifts, None)
+    bits = max(1, int(np.ceil(np.log2(n_f))))
+    bar = tqdm(total=3 + 2 * bits, desc=progress, unit="day run", disable=progress is None)
+
+    def fly(ahead: np.ndarray | None):
+        flown = _fly(sim, shifts, ahead)
+        bar.update()
+        return flown
+
+    keys, agents = fly(None)
     t, rest = np.divmod(keys, n * n)
     i, j = np.divmod(rest, n)
-    unavoidable = np.isin(keys, _fly(sim, shifts, np.ones(n_f, dtype=bool))[0])
-    unavoidable &= np.isin(keys, _fly(sim, shifts, np.zeros(n_f, dtype=bool))[0])
+    unavoidable = np.isin(keys, fly(np.ones(n_f, dtype=bool))[0])
+    unavoidable &= np.isin(keys, fly(np.zeros(n_f, dtype=bool))[0])
     lowest = (i % n_f) ^ (j % n_f)
     lowest = np.log2(lowest & -lowest).astype(np.int64)  # a bit in which the two flights differ
-    for bit in range(max(1, int(np.ceil(np.log2(n_f))))):
+    for bit in range(bits):
         pick = lowest == bit
         if not pick.any():
+            bar.update(2)  # no pair differs first in this bit: its two runs are not needed
             continue
         mixed = np.ones(pick.sum(), dtype=bool)
         for flip in (False, True):
             ahead = ((flights >> bit) & 1).astype(bool) ^ flip
-            mixed &= np.isin(keys[pick], _fly(sim, shifts, ahead)[0])
+            mixed &= np.isin(keys[pick], fly(ahead)[0])
         unavoidable[np.flatnonzero(pick)] &= mixed
+    bar.close()
     # an agent's conflict aircraft-step is unavoidable when one of its pairs is
     hard = np.unique(np.concatenate(((t * n + i)[unavoidable], (t * n + j)[unavoidable])))
     agent_keys = agents[:, 0] * n + agents[:, 1]

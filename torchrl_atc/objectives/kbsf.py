@@ -212,21 +212,25 @@ def width_grid(low: float = 1e-3, high: float = 1e3, per_decade: int = 1) -> np.
 def collect_transitions(make_env, n: int, seed: int = 0, frames_per_batch: int = 960, progress: bool = False,
                         policy=None, features: str = "compact") -> Transitions:
     """``n`` per-aircraft transitions of a behaviour ``policy`` (default: the random policy),
-    through a TorchRL ``Collector`` over environments made by ``make_env``: whole batches are
-    collected until there are enough, then ``n`` of them are drawn uniformly (seeded), so no
-    part of the day is favoured by where collection stopped."""
+    through a TorchRL ``Collector`` over environments made by ``make_env``: whole batches of
+    ``frames_per_batch`` environment steps are collected until there are enough, then ``n`` of
+    them are drawn uniformly (seeded), so no part of the day is favoured by where collection
+    stopped. The bar counts aircraft transitions, as ``n`` does, not environment steps (a batch
+    holds every airborne aircraft of each of its steps: tens of thousands on the ELSA day), up
+    to ``n``, with the surplus beside it."""
     from torchrl.collectors import Collector
     from tqdm import tqdm
 
     collector = Collector(make_env, policy=policy, frames_per_batch=frames_per_batch, total_frames=-1)
     parts, total = [], 0
-    with tqdm(total=n, desc="behaviour transitions", disable=not progress, unit="tr") as bar:
+    with tqdm(total=n, desc="aircraft transitions", disable=not progress, unit="tr") as bar:
         for batch in collector:
             part = Transitions.from_batch(batch, features)
             parts.append(part)
             total += len(part)
-            bar.update(min(len(part), n - bar.n))
+            bar.update(min(total, n) - bar.n)
             if total >= n:
+                bar.set_postfix_str(f"{total:,} collected, {n:,} drawn from them")
                 break
     collector.shutdown()
     samples = Transitions.cat(parts)
