@@ -505,6 +505,25 @@ def test_shutdown_request_stops_the_server_only_with_the_owners_token(servers, r
     assert not Path(urls.ipc_path(sock_url)).exists()
 
 
+def test_a_server_a_user_starts_says_where_it_listens_and_nothing_else(servers, req, sock_url):
+    proc, sock, _ = start_and_hello(servers, req, sock_url)
+    assert exchange(sock, encode(Message(P.SHUTDOWN, {"owner": OWNER})), servers).kind == P.SHUTDOWN | P.REPLY
+    assert proc.wait(timeout=5) == 0
+    # one line, and no traceback of a context closed after its socket on the way out
+    assert servers.logs[0].read_text() == f"torchrl-atc simulator serving at {sock_url} (pid {proc.pid})\n"
+
+
+def test_spawned_environments_leave_stderr_empty(synthetic_day):
+    code = (f"from torchrl_atc.envs import ATCEnv\n"
+            f"for _ in range(3):\n"
+            f"    env = ATCEnv({synthetic_day!r}, split='test', num_scenarios=2, backend='spawn')\n"
+            f"    env.rand_step(env.reset())\n"
+            f"    env.close()\n")
+    done = subprocess.run([sys.executable, "-c", code], stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0 and done.stderr == "", done.stderr[-2000:]
+
+
 def test_closing_a_client_keeps_the_directory_of_an_explicit_ipc_address(clients, tmp_path):
     """Only the private directory that ``spawn`` made itself may be removed on close."""
     keep = tmp_path / "mine"

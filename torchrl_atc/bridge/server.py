@@ -277,26 +277,30 @@ def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | No
 
 
 def _answer(ctx: pynng.Context, server: Server, stop: threading.Event) -> None:
-    """One worker: receive a request on its context, answer it, until the socket closes."""
-    while not stop.is_set():
-        try:
-            frame = ctx.recv_msg().bytes  # not recv(): pynng 0.9's recv() fails on an empty message
-        except pynng.NNGException:  # Closed at shutdown
+    """One worker: receive a request on its context, answer it, until the socket closes or a
+    SHUTDOWN stops the server; its context is closed on the way out, whichever way it leaves
+    (not in a ``__del__`` after the socket is gone, which prints a traceback on stderr)."""
+    try:
+        while not stop.is_set():
             try:
-                ctx.close()  # now, not in a noisy __del__ after the socket is gone
-            except pynng.NNGException:
-                pass
-            return
-        reply, shutdown = server.handle(frame)
-        try:
-            ctx.send(reply)
-        except pynng.NNGException:
-            if stop.is_set():
+                frame = ctx.recv_msg().bytes  # not recv(): pynng 0.9's recv() fails on an empty message
+            except pynng.NNGException:  # Closed at shutdown
                 return
-            print("torchrl-atc simulator: a reply could not be sent", file=sys.stderr)
-        if shutdown:
-            time.sleep(0.05)  # let the reply leave before the socket closes
-            stop.set()
+            reply, shutdown = server.handle(frame)
+            try:
+                ctx.send(reply)
+            except pynng.NNGException:
+                if stop.is_set():
+                    return
+                print("torchrl-atc simulator: a reply could not be sent", file=sys.stderr)
+            if shutdown:
+                time.sleep(0.05)  # let the reply leave before the socket closes
+                stop.set()
+    finally:
+        try:
+            ctx.close()
+        except pynng.NNGException:
+            pass
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
