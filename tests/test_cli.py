@@ -103,10 +103,24 @@ def test_a_train_sub_command_fixes_the_recipes_method(monkeypatch):
     assert exit_.value.code == 2
 
 
-def test_options_a_command_does_not_have_are_refused(capsys):
+@pytest.mark.parametrize("argv, message", [
+    (["sim", "run", "--frames", "3"], "torchrl-atc sim run: error: unrecognized arguments: --frames 3 "
+                                      "(see torchrl-atc sim run --help)"),
+    (["train"], "torchrl-atc train: error: the following arguments are required: METHOD"),
+    (["sim", "run", "--scenarios", "x"], "torchrl-atc sim run: error: argument --scenarios: invalid int value: 'x'"),
+    (["train", "ppo", "--epochs", "0"], "torchrl-atc train ppo: error: argument --epochs: 0 is not at least 1"),
+    (["train", "ppo", "--gamma", "1.5"], "argument --gamma: 1.5 is not above 0 and at most 1"),
+    (["train", "kbsf", "--widths", "1,-2"], "torchrl-atc train kbsf: error: argument --widths: -2 is not above 0"),
+    (["train", "kbsf", "--validation-scenarios", "101"], "argument --validation-scenarios: 101 is not at least 1 and "
+                                                         "at most 100"),
+    (["train", "ddmarl", "--reward", "hgih"], "argument --reward: invalid choice: 'hgih'"),
+    (["paper", "--episodes", "31"], "torchrl-atc paper: error: argument --episodes: 31 is not at least 1 and at most 30"),
+])
+def test_a_mistake_on_the_command_line_is_one_line_and_status_2(argv, message, capsys):
     with pytest.raises(SystemExit) as exit_:
-        main(["demo", "--frames", "3"])
-    assert exit_.value.code == 2 and "unrecognized arguments: --frames 3" in capsys.readouterr().err
+        main(argv)
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.count("\n") == 1 and message in err, err
 
 
 def test_plain_turns_rest_into_what_a_terminal_shows():

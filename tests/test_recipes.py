@@ -123,3 +123,12 @@ def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):
     steps = read_steps(tmp_path / "rollouts.mcap")
     assert sorted(steps) == [("medium", s) for s in range(4)]
     assert "logs inspect" in printed  # it says how to open the log
+
+
+def test_an_ensemble_without_its_parts_names_both_and_their_commands_before_any_work(tmp_path, capsys):
+    assert cli(["train", "ensemble", "--runs", str(tmp_path), "--reward", "low"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.index("kbsf.pt") < err.index("checkpoint.pt")
+    for method in ("kbsf", "ppo"):
+        assert f"(torchrl-atc train {method} --reward low --runs {tmp_path})" in err
+    assert not RunDir(tmp_path, "ensemble", "low").checkpoint.exists()

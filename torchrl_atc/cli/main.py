@@ -14,11 +14,11 @@ import sys
 
 from torchrl_atc.cli import bench, data_cmd, demo, evaluate_cmd, logs_cmd, sim_cmd, train_cmd
 from torchrl_atc.cli.errors import exit_code
-from torchrl_atc.cli.options import plain
+from torchrl_atc.cli.options import Parser, plain
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="torchrl-atc", description=plain(__doc__.splitlines()[0]))
+    parser = Parser(prog="torchrl-atc", description=plain(__doc__.splitlines()[0]))
     parser.add_argument(
         "--data-dir", default=None, help="where the real data lives (default: $TORCHRL_ATC_DATA or a user cache dir)"
     )
@@ -32,7 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, forwarded = parser.parse_known_args(argv)
     if forwarded and not getattr(args, "forward", False):
-        parser.error(f"unrecognized arguments: {' '.join(forwarded)}")
+        command = " ".join(filter(None, (parser.prog, args.group, getattr(args, "command", None))))
+        parser.exit(2, f"{command}: error: unrecognized arguments: {' '.join(forwarded)} (see {command} --help)\n")
     args.forwarded = forwarded
     return exit_code("torchrl-atc", args.func, args)
 

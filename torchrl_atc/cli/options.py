@@ -24,9 +24,12 @@ import typing
 from typing import Any
 
 
-def option(default: Any, help: str, *, choices: tuple | None = None):
-    """A dataclass field with a help text (and allowed values); lists get a fresh copy per instance."""
-    metadata = {"help": help, "choices": choices}
+def option(default: Any, help: str, *, choices: tuple | None = None, at_least: float | None = None,
+           above: float | None = None, at_most: float | None = None):
+    """A dataclass field with a help text, and its allowed values or the bounds of a number (of
+    each number of a list: ``at_least`` and ``at_most`` inclusive, ``above`` exclusive), which
+    the command line checks before any work; lists get a fresh copy per instance."""
+    metadata = {"help": help, "choices": choices, "bounds": (at_least, above, at_most)}
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default), metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -43,13 +46,37 @@ def _kind(annotation) -> tuple[type, bool]:
     return annotation, False
 
 
-def _list_of(kind: type):
-    def convert(text: str) -> list:
-        try:
-            return [kind(item) for item in text.split(",") if item.strip()]
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of {kind.__name__}") from None
+def _scalar(kind: type, bounds: tuple = (None, None, None)):
+    """``kind`` of a command-line word, refused outside ``bounds`` (at_least, above, at_most)."""
+    at_least, above, at_most = bounds
+    words = [f"{word} {bound:g}" for word, bound in zip(("at least", "above", "at most"), bounds) if bound is not None]
+
+    def convert(text: str):
+        value = kind(text)
+        if ((at_least is not None and value < at_least) or (above is not None and value <= above)
+                or (at_most is not None and value > at_most)):
+            raise argparse.ArgumentTypeError(f"{text.strip()} is not {' and '.join(words)}")
+        return value
+    convert.__name__ = kind.__name__  # argparse's "invalid int value: 'x'" names it
     return convert
+
+
+def _list_of(convert):
+    def convert_list(text: str) -> list:
+        try:
+            return [convert(item) for item in text.split(",") if item.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of {convert.__name__}") from None
+    return convert_list
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose mistakes are one line, ``PROG: error: MESSAGE (see PROG --help)``,
+    like every other error a user can fix (:mod:`torchrl_atc.cli.errors`); its sub-commands'
+    parsers are of the same kind."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def plain(text: str | None) -> str | None:
@@ -67,8 +94,8 @@ def parser_for(cls, description: str | None = None, presets: dict[str, tuple[dic
                fixed: dict | None = None) -> argparse.ArgumentParser:
     """An argument parser with one option per field of ``cls`` (but those ``fixed``) and one flag
     per preset; ``description`` is shown as plain text (:func:`plain`)."""
-    parser = parser or argparse.ArgumentParser(prog=prog, description=plain(description),
-                                               formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = parser or Parser(prog=prog, description=plain(description),
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         if f.name in (fixed or {}):
@@ -89,7 +116,8 @@ def parser_for(cls, description: str | None = None, presets: dict[str, tuple[dic
             continue
         if f.metadata.get("choices"):
             kw["choices"] = f.metadata["choices"]
-        parser.add_argument(name, type=_list_of(kind) if many else kind, metavar=kind.__name__.upper(), **kw)
+        convert = _scalar(kind, f.metadata.get("bounds", (None, None, None)))
+        parser.add_argument(name, type=_list_of(convert) if many else convert, metavar=kind.__name__.upper(), **kw)
     for preset, (values, text) in (presets or {}).items():
         settings = ", ".join(f"{k}={v}" for k, v in values.items())
         parser.add_argument(f"--{preset}", action="store_true",

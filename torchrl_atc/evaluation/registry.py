@@ -138,14 +138,6 @@ def run_files(method: str, runs: Path, preset: str) -> list[tuple[Path, str]]:
     return []
 
 
-def train_command(method: str, preset: str, path: Path) -> str:
-    """The command that writes ``path``, a run file of ``method`` on ``preset``; a file outside
-    the runs layout (an ensemble's recorded sub-policy) is only named."""
-    if path.parent.name != preset or path.parent.parent.name != method:
-        return f"a {method} run recorded by the ensemble's run"
-    return f"torchrl-atc train {method} --reward {preset} --runs {path.parents[2]}"
-
-
 def check_target(presets: list[str], split: str, episodes: int) -> None:
     """Raise one error for an unknown reward preset or split, or more episodes than the split has."""
     from torchrl_atc.data.scenarios import SPLITS
@@ -171,10 +163,9 @@ def check(methods: list[str], presets: list[str], runs: Path, split: str = "test
     check_target(presets, split, episodes)
     if record is not None and record not in methods:
         raise ValueError(f"the method to record must be one of those flown ({', '.join(methods)}), not {record!r}")
+    from torchrl_atc.training.checkpoint import require_runs
+
+    needed = [(path, trainer, preset) for m in methods for preset in presets
+              for path, trainer in run_files(m, Path(runs), preset)]
     order = list(TRAINED_BY)
-    needed = {(order.index(trainer), presets.index(preset), str(path)): train_command(trainer, preset, path)
-              for m in methods for preset in presets for path, trainer in run_files(m, Path(runs), preset)
-              if not path.is_file()}
-    if needed:
-        missing = "; ".join(f"{path} ({command})" for (_, _, path), command in sorted(needed.items()))
-        raise FileNotFoundError(f"missing trained runs, to train in this order: {missing}")
+    require_runs(sorted(needed, key=lambda f: (order.index(f[1]), presets.index(f[2]), str(f[0]))))

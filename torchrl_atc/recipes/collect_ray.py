@@ -40,12 +40,12 @@ PROG = "python -m torchrl_atc.recipes.collect_ray"
 @dataclass
 class Config:
     servers: list[str] = option([], "comma-separated tcp:// addresses (default: start local ones)")
-    workers: int = option(2, "local servers and collector workers to start")
-    first_port: int = option(47_510, "port of the first local server")
+    workers: int = option(2, "local servers and collector workers to start", at_least=1)
+    first_port: int = option(47_510, "port of the first local server", at_least=1, at_most=65_535)
     source: str | None = option(None, "traffic (default: elsa when its file is in the data dir, else so6:italy)")
     split: str = option("train", "scenario split")
-    frames: int = option(200, "total environment steps to collect")
-    frames_per_batch: int = option(50, "environment steps per batch")
+    frames: int = option(200, "total environment steps to collect", at_least=1)
+    frames_per_batch: int = option(50, "environment steps per batch", at_least=1)
     ray_address: str | None = option(None, "an existing Ray cluster ('auto'; default: a local one)")
 
 

@@ -30,12 +30,14 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
+from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days, score
 from torchrl_atc.evaluation.scoring import paired
 from torchrl_atc.keys import ACTIONS
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.recipes import kbsf, ppo  # the sibling recipes
+from torchrl_atc.sim.config import REWARD_PRESETS
 from torchrl_atc.training import methods
 from torchrl_atc.training.checkpoint import RunDir
 
@@ -79,8 +81,9 @@ class Config:
 
     only: list[str] = option(list(QUESTIONS), f"questions to answer, comma-separated, of {', '.join(QUESTIONS)}")
     seeds: list[int] = option([0, 1], "training seeds; every variant trains once per seed")
-    validation_scenarios: int = option(8, "validation scenarios every variant flies")
-    reward: str = option("medium", "reward preset")
+    validation_scenarios: int = option(8, "validation scenarios every variant flies", at_least=1,
+                                     at_most=SPLITS["validation"][1])
+    reward: str = option("medium", "reward preset", choices=tuple(REWARD_PRESETS))
     quick: bool = option(False, "the recipes' quick budgets and 2 validation scenarios")
     source: str | None = option(None, "traffic (default: the README's default day)")
     data_dir: str | None = option(None, "the data directory (default: $TORCHRL_ATC_DATA or the user cache)")

@@ -7,8 +7,8 @@
 ``torchrl-atc paper`` runs this recipe as ``python -m torchrl_atc.recipes.paper``. For each
 fuel preset: KBSF (the recipe ``kbsf``), then shared PPO, DD-MARL and the ensemble over the
 first two (the recipe ``ppo`` with each method); then every method, the baseline, local
-search and the references (the constant policies, the planner) on the test scenarios, with the unavoidable losses of separation and paired comparisons. Writes
-<out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/), results.md (with the paper's gains beside
+search and the references (the constant policies, the planner) on the test scenarios,
+with the unavoidable losses of separation and paired comparisons. Writes <out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/), results.md (with the paper's gains beside
 ours, the command and the time it took), results.json, test_rewards.png,
 action_distribution.png, training_curves.png (read from the runs' logs), and rollouts.mcap
 (the ensemble's test days; open it in Foxglove, Map panel on /medium/traffic/0, or run
@@ -25,6 +25,7 @@ from pathlib import Path
 from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data import ensure_default_source
+from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation.compare import evaluate
 from torchrl_atc.evaluation.registry import TABLE_METHODS, check_target
 from torchrl_atc.evaluation.report import markdown, write
@@ -47,8 +48,10 @@ class Config:
     """The pipeline's settings: the full plan by default."""
 
     presets: list[str] = option(["high", "medium", "low"], "fuel presets, comma-separated")
-    episodes: int = option(30, "test scenarios every method flies (the paper's 30)")
-    ppo_frames: int | None = option(None, "environment steps of each PPO-trained method (default: the recipe's)")
+    episodes: int = option(30, "test scenarios every method flies (the paper's 30)", at_least=1,
+                           at_most=SPLITS["test"][1])
+    ppo_frames: int | None = option(None, "environment steps of each PPO-trained method (default: the recipe's)",
+                                     at_least=1)
     out: str = option("logs/paper", "where the runs, the table, the figures and the rollouts go")
     data_dir: str | None = option(None, "the data directory (default: $TORCHRL_ATC_DATA or the user cache)")
     seed: int = option(0, "seed of everything random")

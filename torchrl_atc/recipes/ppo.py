@@ -39,10 +39,12 @@ from tqdm import tqdm
 
 from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
+from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.keys import MASK
 from torchrl_atc.modules.ppo import aircraft_transitions, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
+from torchrl_atc.sim.config import REWARD_PRESETS
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import LOGGERS, DayTotals, batch_metrics
@@ -58,32 +60,33 @@ class Config:
                                 "ensemble (the arbitrator over KBSF and ppo)", choices=methods.PPO_METHODS)
     source: str | None = option(None, "traffic: elsa, so6, so6:REGION or a file "
                                       "(default: elsa when its file is in the data dir, else so6:italy)")
-    reward: str = option("medium", "reward preset: high, medium, low or conflict_only")
+    reward: str = option("medium", "reward preset: high, medium, low or conflict_only", choices=tuple(REWARD_PRESETS))
     runs: str = option("logs", "folder of the runs: this one goes to <runs>/<method>/<reward>/")
     kbsf: str | None = option(None, "ensemble: the KBSF policy (default: <runs>/kbsf/<reward>/kbsf.pt)")
     deep: str | None = option(None, "ensemble: the deep MARL checkpoint (default: <runs>/ppo/<reward>/checkpoint.pt)")
     features: str = option("all", "ppo's observation: all features; straight (without the closest passes predicted "
                                   "along the flight plans); paper (the paper's state)",
                            choices=tuple(methods.FEATURE_SETS))
-    scenarios_per_env: int = option(4, "scenarios each environment steps at once")
-    workers: int = option(1, "collector processes, each with its own simulator server")
-    steps_per_batch: int = option(60, "environment steps per scenario per iteration")
-    frames: int = option(40_000, "environment steps (scenario-steps) to train on")
-    epochs: int = option(4, "passes over each batch")
-    minibatch: int = option(128, "transitions per minibatch (the paper's 128, in units of --minibatch-of)")
+    scenarios_per_env: int = option(4, "scenarios each environment steps at once", at_least=1)
+    workers: int = option(1, "collector processes, each with its own simulator server", at_least=1)
+    steps_per_batch: int = option(60, "environment steps per scenario per iteration", at_least=1)
+    frames: int = option(40_000, "environment steps (scenario-steps) to train on", at_least=1)
+    epochs: int = option(4, "passes over each batch", at_least=1)
+    minibatch: int = option(128, "transitions per minibatch (the paper's 128, in units of --minibatch-of)", at_least=1)
     minibatch_of: str = option("aircraft", "what a minibatch samples: aircraft (one aircraft's transition each, as "
                                            "RLlib counts agent steps) or steps (environment steps, every slot)",
                                choices=("aircraft", "steps"))
-    lr: float = option(5e-4, "Adam learning rate (the paper's)")
-    clip: float = option(0.3, "PPO clip ε (the paper's)")
-    gamma: float = option(0.99, "discount (the paper's)")
-    lmbda: float = option(0.95, "GAE λ (a choice: the usual value)")
-    entropy: float = option(0.01, "entropy bonus coefficient")
-    reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)")
-    validation_scenarios: int = option(4, "validation scenarios flown after training")
+    lr: float = option(5e-4, "Adam learning rate (the paper's)", above=0)
+    clip: float = option(0.3, "PPO clip ε (the paper's)", above=0)
+    gamma: float = option(0.99, "discount (the paper's)", above=0, at_most=1)
+    lmbda: float = option(0.95, "GAE λ (a choice: the usual value)", at_least=0, at_most=1)
+    entropy: float = option(0.01, "entropy bonus coefficient", at_least=0)
+    reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)", above=0)
+    validation_scenarios: int = option(4, "validation scenarios flown after training", at_least=1,
+                                     at_most=SPLITS["validation"][1])
     seed: int = option(0, "seed of everything random")
     threads: int = option(1, "torch threads of the learner: the simulator servers run in processes of their own, "
-                             "and small networks gain nothing from more")
+                             "and small networks gain nothing from more", at_least=1)
     logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
                                 "package installed", choices=tuple(LOGGERS))
     resume: bool = option(False, "continue from the run's checkpoint")

@@ -79,6 +79,23 @@ class RunDir:
         self.summary.write_text(json.dumps(summary, indent=2))
 
 
+def train_command(method: str, preset: str, path: Path) -> str:
+    """The command that writes ``path``, a run file of ``method`` on ``preset``; a file outside
+    the layout of :class:`RunDir` (a sub-policy an ensemble was given) is only named."""
+    if path.parent.name != preset or path.parent.parent.name != method:
+        return f"a {method} run's file, outside the runs layout"
+    return f"torchrl-atc train {method} --reward {preset} --runs {path.parents[2]}"
+
+
+def require_runs(files: list[tuple[Path, str, str]]) -> None:
+    """Raise one error naming every missing one of ``files`` ((path, the method whose run
+    writes it, its preset), in the order to train them), each with the command that writes it."""
+    missing = dict.fromkeys(f"{path} ({train_command(method, preset, Path(path))})"
+                            for path, method, preset in files if not Path(path).is_file())
+    if missing:
+        raise FileNotFoundError(f"missing trained runs, to train in this order: {'; '.join(missing)}")
+
+
 def save(state: dict, path: str | Path) -> None:
     """Write ``state`` (tensors and plain values only) to ``path`` atomically."""
     path = Path(path)

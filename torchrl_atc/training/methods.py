@@ -207,6 +207,8 @@ def build(name: str, runs: str | Path, preset: str, kbsf_policy: str | Path | No
     if name == "ddmarl":
         return ddmarl()
     if name == "ensemble":
-        return ensemble(kbsf_policy or RunDir(runs, "kbsf", preset).policy,
-                        deep_checkpoint or RunDir(runs, "ppo", preset).checkpoint)
+        kbsf_policy = Path(kbsf_policy or RunDir(runs, "kbsf", preset).policy)
+        deep_checkpoint = Path(deep_checkpoint or RunDir(runs, "ppo", preset).checkpoint)
+        checkpoint.require_runs([(kbsf_policy, "kbsf", preset), (deep_checkpoint, "ppo", preset)])
+        return ensemble(kbsf_policy, deep_checkpoint)
     raise ValueError(f"unknown PPO-trained method {name!r}; choose from {', '.join(PPO_METHODS)}")
