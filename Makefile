@@ -13,7 +13,7 @@ $(VENV)/.installed: pyproject.toml .ci/lowest.txt
 	touch $@
 
 demo: setup
-	$(PY) recipes/paper.py --quick
+	$(VENV)/bin/torchrl-atc paper --quick
 
 test: setup
 	$(PY) -m pytest -q

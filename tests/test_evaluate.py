@@ -1,6 +1,7 @@
 """``torchrl-atc evaluate``: every method on the same held-out scenarios, with its figures."""
 
 import json
+import re
 
 import pytest
 
@@ -52,9 +53,27 @@ def test_evaluate_names_every_missing_run_before_flying_anything(tmp_path, capsy
                 "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1  # one line
-    for run in ("kbsf/medium/kbsf.pt", "kbsf/low/kbsf.pt", "ensemble/low/checkpoint.pt", "ppo/medium/checkpoint.pt"):
-        assert str(tmp_path / run) in err
-    assert not (tmp_path / "out").exists()
+    named = [err.index(str(tmp_path / run)) for run in ("kbsf/medium/kbsf.pt", "kbsf/low/kbsf.pt",
+                                                         "ppo/medium/checkpoint.pt", "ensemble/low/checkpoint.pt")]
+    assert named == sorted(named)  # in the order they are to be trained
+    for method, preset in (("kbsf", "low"), ("ppo", "medium"), ("ensemble", "medium")):
+        assert f"(torchrl-atc train {method} --reward {preset} --runs {tmp_path})" in err
+    assert "ddmarl" not in err and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--reward", "medium,hgih"], "unknown reward presets hgih; choose from"),
+    (["--split", "tset"], "unknown split 'tset'; choose from train, validation, test"),
+    (["--episodes", "31"], "episodes must be 1 to 30 (the scenarios of test), got 31"),
+    (["--record-method", "kbsf"], "--record-method names the method that --record FILE logs"),
+    (["--record", "x.mcap", "--record-method", "ppo"], "the method to record must be one of those flown"),
+])
+def test_evaluate_refuses_a_mistake_in_one_line_before_anything_runs(argv, message, tmp_path, capsys):
+    code = cli(["evaluate", "--methods", "baseline,kbsf", "--runs", str(tmp_path), "--out", str(tmp_path / "out"),
+                *argv])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "x.mcap").exists()
 
 
 def test_evaluate_refuses_an_unknown_method_in_one_line(capsys):
@@ -77,3 +96,18 @@ def test_an_ensemble_is_evaluated_with_the_sub_policies_it_was_trained_with(trai
     both = [evaluate(["ensemble"], ["medium"], "validation", 1, root, progress=False)["presets"]["medium"]["ensemble"]
             for root in (runs, alone)]
     assert both[0]["per_scenario"] == both[1]["per_scenario"]
+
+
+def test_evaluate_shows_a_bar_per_method_over_the_days_on_stderr(synthetic_day, tmp_path, capsys):
+    from torchrl_atc.evaluation.compare import evaluate
+
+    results = evaluate(["baseline", "speed_up"], ["medium"], "validation", 2, tmp_path, synthetic_day)
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    bars = captured.err.replace("\r", "\n")
+    for label in ("unavoidable losses of separation: 100%", "medium baseline: 100%", "medium speed_up: 100%"):
+        assert label in bars
+    assert re.search(r"2/2 \[.*, step \d+\]", bars)  # days, and the step reached beside them
+    assert len(results["presets"]["medium"]["speed_up"]["per_scenario"]) == 2
+    evaluate(["baseline"], ["medium"], "validation", 1, tmp_path, synthetic_day, progress=False)
+    assert capsys.readouterr().err == ""

@@ -277,7 +277,9 @@ def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | No
 
 
 def _answer(ctx: pynng.Context, server: Server, stop: threading.Event) -> None:
-    """One worker: receive a request on its context, answer it, until the socket closes."""
+    """One worker: receive a request on its context, answer it, until the socket closes or a
+    SHUTDOWN stops the server; its context is closed on the way out, whichever way it leaves
+    (not in a ``__del__`` after the socket is gone, which prints a traceback on stderr)."""
     try:
         while not stop.is_set():
             try:
@@ -296,7 +298,7 @@ def _answer(ctx: pynng.Context, server: Server, stop: threading.Event) -> None:
                 stop.set()
     finally:
         try:
-            ctx.close()  # on every way out, not in a noisy __del__ after the socket is gone
+            ctx.close()
         except pynng.NNGException:
             pass
 
@@ -326,9 +328,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="close sessions idle this long, seconds; 0: never (default: %(default)g)")
     parser.add_argument("--max-frame-mb", type=float, default=P.MAX_FRAME_BYTES / 2**20,
                         help="largest request frame accepted, MiB (default: %(default)g)")
-    parser.add_argument("--parent-pid", type=int, default=None, help="exit when this process dies (set by spawners)")
+    parser.add_argument("--parent-pid", type=int, default=None,
+                        help="exit when this process dies (set by spawners; default: run until stopped)")
     parser.add_argument("--private-dir", default=None,
-                        help="a directory this server removes when it exits (set by spawners: its socket's)")
+                        help="a directory this server removes when it exits (set by spawners: its socket's; "
+                             "default: none)")
     parser.add_argument("--quiet", action="store_true", help="do not print the address on start")
 
 

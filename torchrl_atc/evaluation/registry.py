@@ -11,15 +11,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import EnvBase
-
-from torchrl_atc.envs import ATCEnv
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
-from torchrl_atc.sim.planning import HORIZON
-from torchrl_atc.training.checkpoint import RunDir
+
+if TYPE_CHECKING:  # the module itself imports no torch: the command line reads its names
+    from tensordict.nn import TensorDictModuleBase
+    from torchrl.envs import EnvBase
+
+    from torchrl_atc.envs import ATCEnv
+    from torchrl_atc.training.checkpoint import RunDir
 
 
 @dataclass(frozen=True)
@@ -35,10 +36,14 @@ class Target:
     def env(self, **observe) -> ATCEnv:
         """An environment over the target's scenarios (``observe``: ``lookahead=True`` or
         ``plan_horizon=H`` for the references that need them)."""
+        from torchrl_atc.envs import ATCEnv
+
         return ATCEnv(self.source, split=self.split, scenarios=list(self.scenarios), num_scenarios=len(self.scenarios),
                       reward=self.preset, backend="spawn", timeout_s=600.0, **observe)
 
     def run(self, method: str) -> RunDir:
+        from torchrl_atc.training.checkpoint import RunDir
+
         return RunDir(self.runs, method, self.preset)
 
 
@@ -64,6 +69,7 @@ def _local_search(target: Target):
 
 def _planner(target: Target):
     from torchrl_atc.modules.reference import FollowPlan
+    from torchrl_atc.sim.planning import HORIZON
 
     return target.env(plan_horizon=HORIZON), FollowPlan()
 
@@ -100,37 +106,66 @@ METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
 PAPER_METHODS = ("baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble")
 """The paper's table, in its order: what ``torchrl-atc evaluate`` flies by default."""
 TABLE_METHODS = ("baseline", "speed_up", "slow_down", "local_search", "planner", "kbsf", "ppo", "ddmarl", "ensemble")
-"""What ``recipes/paper.py`` flies: the paper's methods, and the references that say what is
+"""What the paper recipe (``torchrl-atc paper``) flies: the paper's methods, and the references that say what is
 possible: the constant policies, and the planner that reads the simulator's future."""
 PAIRED = (("ensemble", "kbsf"), ("ensemble", "ppo"), ("ensemble", "speed_up"), ("kbsf", "speed_up"),
           ("ppo", "speed_up"), ("ppo", "ddmarl"))
 """The paired comparisons that reports give, where both methods were flown."""
 
 
-def run_files(method: str, runs: Path, preset: str) -> list[Path]:
-    """The files of training runs a method needs to be evaluated (none for untrained ones):
-    an ensemble's sub-policies are those its run recorded, else the same preset's runs."""
+TRAINED_BY = {"kbsf": "kbsf", "ppo": "ppo", "ddmarl": "ppo", "ensemble": "ppo"}
+"""The methods that need a training run, in the order they are trained (the ensemble needs
+the kbsf and ppo runs), and the recipe of each: ``torchrl-atc train METHOD`` runs it."""
+
+
+def run_files(method: str, runs: Path, preset: str) -> list[tuple[Path, str]]:
+    """(file, the method whose training writes it) of every training run ``method`` needs to be
+    evaluated (none for untrained ones): an ensemble's sub-policies are those its run recorded,
+    else the same preset's runs."""
+    from torchrl_atc.training.checkpoint import RunDir
     from torchrl_atc.training.methods import parts_of
 
     if method == "kbsf":
-        return [RunDir(runs, "kbsf", preset).policy]
+        return [(RunDir(runs, "kbsf", preset).policy, "kbsf")]
     if method == "ensemble":
         run = RunDir(runs, "ensemble", preset)
         parts = parts_of(run)
-        return [run.checkpoint, Path(parts.get("deep_checkpoint", RunDir(runs, "ppo", preset).checkpoint)),
-                Path(parts.get("kbsf_policy", RunDir(runs, "kbsf", preset).policy))]
+        return [(Path(parts.get("kbsf_policy", RunDir(runs, "kbsf", preset).policy)), "kbsf"),
+                (Path(parts.get("deep_checkpoint", RunDir(runs, "ppo", preset).checkpoint)), "ppo"),
+                (run.checkpoint, "ensemble")]
     if method in ("ppo", "ddmarl"):
-        return [RunDir(runs, method, preset).checkpoint]
+        return [(RunDir(runs, method, preset).checkpoint, method)]
     return []
 
 
-def check(methods: list[str], presets: list[str], runs: Path) -> None:
-    """Raise one error naming every unknown method and every missing run file, before
-    anything is flown."""
+def check_target(presets: list[str], split: str, episodes: int) -> None:
+    """Raise one error for an unknown reward preset or split, or more episodes than the split has."""
+    from torchrl_atc.data.scenarios import SPLITS
+    from torchrl_atc.sim.config import REWARD_PRESETS
+
+    unknown = [p for p in presets if p not in REWARD_PRESETS]
+    if unknown:
+        raise ValueError(f"unknown reward presets {', '.join(unknown)}; choose from {', '.join(REWARD_PRESETS)}")
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
+    if not 1 <= episodes <= SPLITS[split][1]:
+        raise ValueError(f"episodes must be 1 to {SPLITS[split][1]} (the scenarios of {split}), got {episodes}")
+
+
+def check(methods: list[str], presets: list[str], runs: Path, split: str = "test", episodes: int = 1,
+          record: str | None = None) -> None:
+    """Raise one error, before anything is flown, for an unknown method, preset or split, a
+    method to ``record`` that is not flown, or missing run files: every one of them, each with
+    the command that writes it, in the order they are to be trained."""
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {', '.join(unknown)}; choose from {', '.join(METHODS)}")
-    missing = sorted({str(p) for m in methods for preset in presets for p in run_files(m, Path(runs), preset)
-                      if not p.is_file()})
-    if missing:
-        raise FileNotFoundError(f"missing trained runs under {runs} (run the recipes first): {', '.join(missing)}")
+    check_target(presets, split, episodes)
+    if record is not None and record not in methods:
+        raise ValueError(f"the method to record must be one of those flown ({', '.join(methods)}), not {record!r}")
+    from torchrl_atc.training.checkpoint import require_runs
+
+    needed = [(path, trainer, preset) for m in methods for preset in presets
+              for path, trainer in run_files(m, Path(runs), preset)]
+    order = list(TRAINED_BY)
+    require_runs(sorted(needed, key=lambda f: (order.index(f[1]), presets.index(f[2]), str(f[0]))))

@@ -60,10 +60,14 @@ class RunDir:
         return self
 
     def logger(self, kind: str = "csv"):
-        """A TorchRL logger writing under this run (``csv``, ``tensorboard``, ``wandb``...,
-        whatever :func:`torchrl.record.loggers.get_logger` takes)."""
+        """A TorchRL logger writing under this run: one of
+        :data:`~torchrl_atc.training.metrics.LOGGERS`, through
+        :func:`torchrl.record.loggers.get_logger` (an error first if its package is missing)."""
         from torchrl.record.loggers import get_logger
 
+        from torchrl_atc.training.metrics import check_logger
+
+        check_logger(kind)
         return get_logger(kind, logger_name=str(self.path), experiment_name=self.method)
 
     def scalars(self, name: str) -> np.ndarray | None:
@@ -73,6 +77,23 @@ class RunDir:
 
     def write_summary(self, summary: dict) -> None:
         self.summary.write_text(json.dumps(summary, indent=2))
+
+
+def train_command(method: str, preset: str, path: Path) -> str:
+    """The command that writes ``path``, a run file of ``method`` on ``preset``; a file outside
+    the layout of :class:`RunDir` (a sub-policy an ensemble was given) is only named."""
+    if path.parent.name != preset or path.parent.parent.name != method:
+        return f"a {method} run's file, outside the runs layout"
+    return f"torchrl-atc train {method} --reward {preset} --runs {path.parents[2]}"
+
+
+def require_runs(files: list[tuple[Path, str, str]]) -> None:
+    """Raise one error naming every missing one of ``files`` ((path, the method whose run
+    writes it, its preset), in the order to train them), each with the command that writes it."""
+    missing = dict.fromkeys(f"{path} ({train_command(method, preset, Path(path))})"
+                            for path, method, preset in files if not Path(path).is_file())
+    if missing:
+        raise FileNotFoundError(f"missing trained runs, to train in this order: {'; '.join(missing)}")
 
 
 def save(state: dict, path: str | Path) -> None:

@@ -1,18 +1,20 @@
 """PPO on a real day for the paper's three PPO-trained methods, with TorchRL's parts.
 
-    python recipes/ppo.py --quick                          # shared PPO ("deep MARL"), about a minute
-    python recipes/ppo.py --method ddmarl --reward conflict_only   # Brittain & Wei on their own reward
-    python recipes/ppo.py --method ensemble                # the arbitrator over KBSF and deep MARL
-    python recipes/ppo.py --frames 200000 --workers 2 --reward low
-    python recipes/ppo.py --resume                         # go on from the run's checkpoint
+    torchrl-atc train ppo --quick                     # shared PPO ("deep MARL"), about a minute
+    torchrl-atc train ddmarl --reward conflict_only   # Brittain & Wei on their own reward
+    torchrl-atc train ensemble                        # the arbitrator over KBSF and deep MARL
+    torchrl-atc train ppo --frames 200000 --workers 2 --reward low
+    torchrl-atc train ppo --resume                    # go on from the run's checkpoint
+
+``torchrl-atc train METHOD`` runs this recipe as ``python -m torchrl_atc.recipes.ppo --method METHOD``.
 
 - ``ppo``: one policy and one critic shared by every aircraft (2×256, tanh) over the local
   features, the nearest neighbours and the two geohash grids;
 - ``ddmarl``: Brittain & Wei's shared PPO over the ownship and its nearest intruders
   (``torchrl_atc/modules/ddmarl.py`` says which parts follow their paper);
 - ``ensemble``: the paper's Algorithm 2, a PPO arbitrator over the KBSF features choosing,
-  per aircraft and step, which frozen sub-policy acts (train ``recipes/kbsf.py`` and
-  ``ppo`` first); only its choice enters the PPO ratio.
+  per aircraft and step, which frozen sub-policy acts (``torchrl-atc train kbsf`` and
+  ``torchrl-atc train ppo`` first); only its choice enters the PPO ratio.
 
 Observations are normalised by TorchRL's ObservationNorm with statistics over real aircraft;
 padded slots are masked out of every loss term. The loop below reads top to bottom like
@@ -35,15 +37,19 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacem
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
+from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
+from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.keys import MASK
 from torchrl_atc.modules.ppo import aircraft_transitions, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
+from torchrl_atc.sim.config import REWARD_PRESETS
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.training.metrics import DayTotals, batch_metrics
-from torchrl_atc.cli.errors import exit_code
+from torchrl_atc.training.metrics import LOGGERS, DayTotals, batch_metrics
+
+PROG = "python -m torchrl_atc.recipes.ppo"
 
 
 @dataclass
@@ -54,43 +60,47 @@ class Config:
                                 "ensemble (the arbitrator over KBSF and ppo)", choices=methods.PPO_METHODS)
     source: str | None = option(None, "traffic: elsa, so6, so6:REGION or a file "
                                       "(default: elsa when its file is in the data dir, else so6:italy)")
-    reward: str = option("medium", "reward preset: high, medium, low or conflict_only")
+    reward: str = option("medium", "reward preset: high, medium, low or conflict_only", choices=tuple(REWARD_PRESETS))
     runs: str = option("logs", "folder of the runs: this one goes to <runs>/<method>/<reward>/")
     kbsf: str | None = option(None, "ensemble: the KBSF policy (default: <runs>/kbsf/<reward>/kbsf.pt)")
     deep: str | None = option(None, "ensemble: the deep MARL checkpoint (default: <runs>/ppo/<reward>/checkpoint.pt)")
     features: str = option("all", "ppo's observation: all features; straight (without the closest passes predicted "
                                   "along the flight plans); paper (the paper's state)",
                            choices=tuple(methods.FEATURE_SETS))
-    scenarios_per_env: int = option(4, "scenarios each environment steps at once")
-    workers: int = option(1, "collector processes, each with its own simulator server")
-    steps_per_batch: int = option(60, "environment steps per scenario per iteration")
-    frames: int = option(40_000, "environment steps (scenario-steps) to train on")
-    epochs: int = option(4, "passes over each batch")
-    minibatch: int = option(128, "transitions per minibatch (the paper's 128, in units of --minibatch-of)")
+    scenarios_per_env: int = option(4, "scenarios each environment steps at once", at_least=1)
+    workers: int = option(1, "collector processes, each with its own simulator server", at_least=1)
+    steps_per_batch: int = option(60, "environment steps per scenario per iteration", at_least=1)
+    frames: int = option(40_000, "environment steps (scenario-steps) to train on", at_least=1)
+    epochs: int = option(4, "passes over each batch", at_least=1)
+    minibatch: int = option(128, "transitions per minibatch (the paper's 128, in units of --minibatch-of)", at_least=1)
     minibatch_of: str = option("aircraft", "what a minibatch samples: aircraft (one aircraft's transition each, as "
                                            "RLlib counts agent steps) or steps (environment steps, every slot)",
                                choices=("aircraft", "steps"))
-    lr: float = option(5e-4, "Adam learning rate (the paper's)")
-    clip: float = option(0.3, "PPO clip ε (the paper's)")
-    gamma: float = option(0.99, "discount (the paper's)")
-    lmbda: float = option(0.95, "GAE λ (a choice: the usual value)")
-    entropy: float = option(0.01, "entropy bonus coefficient")
-    reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)")
-    validation_scenarios: int = option(4, "validation scenarios flown after training")
+    lr: float = option(5e-4, "Adam learning rate (the paper's)", above=0)
+    clip: float = option(0.3, "PPO clip ε (the paper's)", above=0)
+    gamma: float = option(0.99, "discount (the paper's)", above=0, at_most=1)
+    lmbda: float = option(0.95, "GAE λ (a choice: the usual value)", at_least=0, at_most=1)
+    entropy: float = option(0.01, "entropy bonus coefficient", at_least=0)
+    reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)", above=0)
+    validation_scenarios: int = option(4, "validation scenarios flown after training", at_least=1,
+                                     at_most=SPLITS["validation"][1])
     seed: int = option(0, "seed of everything random")
     threads: int = option(1, "torch threads of the learner: the simulator servers run in processes of their own, "
-                             "and small networks gain nothing from more")
-    logger: str = option("csv", "TorchRL logger: csv, tensorboard, wandb or mlflow")
+                             "and small networks gain nothing from more", at_least=1)
+    logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
+                                "package installed", choices=tuple(LOGGERS))
     resume: bool = option(False, "continue from the run's checkpoint")
 
 
 QUICK = dict(frames=4_800, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
 """The budget of ``--quick``: about a minute."""
+PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
 
 def train(cfg: Config) -> dict:
     """Train ``cfg.method`` with PPO, checkpointing every iteration; returns the summary."""
     run = RunDir(cfg.runs, cfg.method, cfg.reward).create()
+    logger = run.logger(cfg.logger)  # first: a logger whose package is missing is refused before any work
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     method = methods.build(cfg.method, cfg.runs, cfg.reward, cfg.kbsf, cfg.deep, cfg.features)
@@ -134,7 +144,6 @@ def train(cfg: Config) -> dict:
     capacity = frames_per_batch * (n_slots if cfg.minibatch_of == "aircraft" else 1)
     buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), sampler=SamplerWithoutReplacement(),
                           batch_size=cfg.minibatch)
-    logger = run.logger(cfg.logger)
     days = DayTotals(cfg.scenarios_per_env * cfg.workers, n_flights, cfg.reward_scale)
 
     timing = {"collect_seconds": 0.0, "update_seconds": 0.0, "aircraft_steps": 0}
@@ -207,9 +216,12 @@ def train(cfg: Config) -> dict:
     return summary
 
 
-def main(argv: list[str] | None = None) -> dict:
-    return train(parse(Config, argv, __doc__, presets={"quick": (QUICK, "a budget that runs in about a minute")}))
+def main(argv: list[str] | None = None, prog: str = PROG, **fixed) -> int:
+    """Train with the settings of the command line ``argv``; ``fixed`` settings are not offered
+    as options (``torchrl-atc train ddmarl`` is ``method="ddmarl"``)."""
+    train(parse(Config, argv, __doc__, PRESETS, prog=prog, fixed=fixed))
+    return 0
 
 
 if __name__ == "__main__":
-    sys.exit(exit_code("ppo.py", main, sys.argv[1:]))
+    sys.exit(exit_code(PROG, main))
