@@ -109,6 +109,27 @@ def test_a_checkpoint_keeps_the_run_and_resume_trains_on_from_it(synthetic_day, 
     assert max((fresh[k] - v).abs().max() for k, v in saved["actor"].items()) > 0.1
 
 
+def test_the_learner_device_is_checked_before_any_work(synthetic_day, tmp_path):
+    from torchrl_atc.training.devices import learner_device
+
+    assert learner_device("cpu").type == "cpu"
+    assert learner_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            ppo.train(ppo.Config(source=synthetic_day, runs=str(tmp_path), device="cuda"))
+        assert not (tmp_path / "ppo").exists()  # refused before the run folder was made
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_a_cuda_learner_trains_and_its_checkpoint_loads_on_the_cpu(synthetic_day, tmp_path):
+    cfg = ppo.Config(source=synthetic_day, runs=str(tmp_path), frames=160, steps_per_batch=40, scenarios_per_env=2,
+                     epochs=1, validation_scenarios=1, device="cuda")
+    summary = ppo.train(cfg)
+    assert summary["device"].startswith("cuda") and summary["iterations"] == 2
+    saved = checkpoint.load(RunDir(tmp_path, "ppo", "medium").checkpoint)
+    assert all(v.device.type == "cpu" for v in saved["actor"].values())
+
+
 @pytest.fixture(scope="module")
 def random_reward(data_dir):
     """Reward per aircraft of the random policy on the quick runs' validation scenarios."""

@@ -48,6 +48,7 @@ from torchrl_atc.sim.config import REWARD_PRESETS
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import LOGGERS, DayTotals, batch_metrics
+from torchrl_atc.training.devices import DEVICES, learner_device
 
 PROG = "python -m torchrl_atc.recipes.ppo"
 
@@ -87,6 +88,9 @@ class Config:
     seed: int = option(0, "seed of everything random")
     threads: int = option(1, "torch threads of the learner: the simulator servers run in processes of their own, "
                              "and small networks gain nothing from more", at_least=1)
+    device: str = option("auto", "where the learner (policy, critic, loss, minibatches) runs: auto (cuda when "
+                                 "present), cpu or cuda; the environments and the collector's copy of the "
+                                 "policy stay on the CPU, and each batch crosses once", choices=DEVICES)
     logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
                                 "package installed", choices=tuple(LOGGERS))
     resume: bool = option(False, "continue from the run's checkpoint")
@@ -99,8 +103,9 @@ PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
 def train(cfg: Config) -> dict:
     """Train ``cfg.method`` with PPO, checkpointing every iteration; returns the summary."""
+    device = learner_device(cfg.device)  # first, with the logger: refused before any work
     run = RunDir(cfg.runs, cfg.method, cfg.reward).create()
-    logger = run.logger(cfg.logger)  # first: a logger whose package is missing is refused before any work
+    logger = run.logger(cfg.logger)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     method = methods.build(cfg.method, cfg.runs, cfg.reward, cfg.kbsf, cfg.deep, cfg.features)
@@ -112,6 +117,8 @@ def train(cfg: Config) -> dict:
 
     # Models and loss
     models = method.make_models(probe)
+    models.policy.to(device)  # the policy holds the actor
+    models.critic.to(device)
     n_flights, n_slots = probe.base_env.layout["flights"], probe.base_env.n_slots
     probe.close()
     loss, gae = ppo_loss(models.actor, models.critic, clip_epsilon=cfg.clip, entropy_coeff=cfg.entropy,
@@ -131,18 +138,22 @@ def train(cfg: Config) -> dict:
         iteration, frames_done = state["iteration"], state["frames"]
         print(f"resumed from {run.checkpoint} at iteration {iteration} ({frames_done} frames)")
 
-    # Collector: each worker steps its own simulator server; new seeds after a resume
+    # Collector: each worker steps its own simulator server with a CPU copy of the policy
+    # (TorchRL copies it when the learner is elsewhere); new seeds after a resume
     frames_per_batch = cfg.scenarios_per_env * cfg.steps_per_batch * cfg.workers
     env_fns = [partial(methods.make_env, settings, method, "train", cfg.scenarios_per_env,
                        cfg.seed + 1000 * (iteration + 1) + w, norms, reward_scale=cfg.reward_scale)
                for w in range(cfg.workers)]
     remaining = max(cfg.frames - frames_done, frames_per_batch)
+    on_cpu = dict(policy_device="cpu", env_device="cpu", storing_device="cpu")
     if cfg.workers == 1:
-        collector = Collector(env_fns[0], models.policy, frames_per_batch=frames_per_batch, total_frames=remaining)
+        collector = Collector(env_fns[0], models.policy, frames_per_batch=frames_per_batch, total_frames=remaining,
+                              **on_cpu)
     else:
-        collector = MultiSyncCollector(env_fns, models.policy, frames_per_batch=frames_per_batch, total_frames=remaining)
+        collector = MultiSyncCollector(env_fns, models.policy, frames_per_batch=frames_per_batch,
+                                       total_frames=remaining, **on_cpu)
     capacity = frames_per_batch * (n_slots if cfg.minibatch_of == "aircraft" else 1)
-    buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), sampler=SamplerWithoutReplacement(),
+    buffer = ReplayBuffer(storage=LazyTensorStorage(capacity, device=device), sampler=SamplerWithoutReplacement(),
                           batch_size=cfg.minibatch)
     days = DayTotals(cfg.scenarios_per_env * cfg.workers, n_flights, cfg.reward_scale)
 
@@ -152,7 +163,8 @@ def train(cfg: Config) -> dict:
     for batch in collector:
         t0 = time.perf_counter()
         timing["collect_seconds"] += t0 - waited
-        batch = batch.reshape(-1, batch.shape[-1]) if batch.ndim > 2 else batch  # [envs, T]
+        host = batch.reshape(-1, batch.shape[-1]) if batch.ndim > 2 else batch  # [envs, T], for the logs
+        batch = host.to(device)  # the one transfer of the iteration
 
         # Advantages over each aircraft's own trajectory, normalised over real aircraft
         with torch.no_grad():
@@ -178,8 +190,8 @@ def train(cfg: Config) -> dict:
         bar.update(batch.numel())
 
         # Logs and a checkpoint
-        aircraft_steps = int(batch.get(MASK).sum())
-        metrics = batch_metrics(batch, cfg.reward_scale) | {k: sum(d[k] for d in losses) / len(losses) for k in losses[0]}
+        aircraft_steps = int(host.get(MASK).sum())
+        metrics = batch_metrics(host, cfg.reward_scale) | {k: sum(d[k] for d in losses) / len(losses) for k in losses[0]}
         metrics["gradient_steps"] = len(losses)
         metrics["update_seconds"] = time.perf_counter() - t0
         metrics["aircraft_steps_per_s"] = aircraft_steps / (time.perf_counter() - waited)
@@ -187,7 +199,7 @@ def train(cfg: Config) -> dict:
         timing["aircraft_steps"] += aircraft_steps
         for name, value in metrics.items():
             logger.log_scalar(name, value, step=frames_done)
-        for name, values in days.update(batch).items():
+        for name, values in days.update(host).items():
             for value in values:
                 logger.log_scalar(name, value, step=frames_done)
         checkpoint.save({
@@ -200,7 +212,8 @@ def train(cfg: Config) -> dict:
     bar.close()
     collector.shutdown()
 
-    # The greedy policy against the scheduled baseline on validation scenarios
+    # The greedy policy against the scheduled baseline on validation scenarios (on the CPU, beside its env)
+    models.policy.to("cpu")
     env = methods.make_env(settings, method, "validation", cfg.validation_scenarios, cfg.seed, norms,
                            scenarios=list(range(cfg.validation_scenarios)))
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -208,8 +221,8 @@ def train(cfg: Config) -> dict:
                       method.name: score(fly_days(env, models.policy, seed=cfg.seed), n_flights)}
     env.close()
     add_gains(validation)
-    summary = {"method": method.name, "config": asdict(cfg), "iterations": iteration, "frames": frames_done,
-               "checkpoint": str(run.checkpoint)} | timing | {"validation": validation}
+    summary = {"method": method.name, "config": asdict(cfg), "device": str(device), "iterations": iteration,
+               "frames": frames_done, "checkpoint": str(run.checkpoint)} | timing | {"validation": validation}
     run.write_summary(summary)
     print(json.dumps({name: round(row["reward_per_aircraft"], 1) for name, row in validation.items()}))
     print(f"checkpoint, logs and summary in {run.path}/")

@@ -109,7 +109,7 @@ def load(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}: train the method first (its recipe writes it there)")
-    return torch.load(path, weights_only=True)
+    return torch.load(path, weights_only=True, map_location="cpu")  # a GPU run's checkpoint loads anywhere
 
 
 def norms_state(norms: list[ObservationNorm]) -> list[dict]:
