@@ -21,8 +21,6 @@ Needs the optional extra: ``pip install -e '.[ray]'``.
 
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -33,6 +31,7 @@ from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.keys import MASK, REWARD
+from torchrl_atc.training import ray_backend
 
 PROG = "python -m torchrl_atc.recipes.collect_ray"
 
@@ -49,36 +48,27 @@ class Config:
     ray_address: str | None = option(None, "an existing Ray cluster ('auto'; default: a local one)")
 
 
-def start_local_servers(n: int, first_port: int) -> tuple[list[str], list[subprocess.Popen]]:
-    urls = [f"tcp://127.0.0.1:{first_port + i}" for i in range(n)]
-    procs = [
-        subprocess.Popen([sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url],
-                         stderr=subprocess.DEVNULL)
-        for url in urls
-    ]
-    return urls, procs
-
-
 def make_env(url: str, source: str | None, split: str, seed: int) -> ATCEnv:
     return ATCEnv(source, split=split, backend="connect", url=url, seed=seed)
 
 
 def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     """Collect with the settings of the command line ``argv``."""
-    import ray
     from torchrl.collectors import Collector
+
+    ray = ray_backend.ray_module()
 
     args = parse(Config, argv, __doc__, prog=prog)
     procs = []
     if args.servers:
         urls = args.servers
-    else:  # local servers share a fresh secret with the workers Ray starts from this environment
-        if auth.load_secret() is None:
-            os.environ[auth.SECRET_ENV] = auth.new_token()
-        urls, procs = start_local_servers(args.workers, args.first_port)
+    else:  # local servers share a fresh secret with the Ray workers (ray_backend)
+        urls, procs = ray_backend.start_local_servers(args.workers, args.source, args.first_port)
     try:
+        secret = auth.load_secret()
         ray.init(address=args.ray_address, num_cpus=None if args.ray_address else len(urls),
-                 include_dashboard=False, log_to_driver=False)
+                 include_dashboard=False, log_to_driver=False,
+                 runtime_env={"env_vars": {auth.SECRET_ENV: secret} if secret else {}})
         env_fns = [partial(make_env, url, args.source, args.split, seed) for seed, url in enumerate(urls)]
         collector = Collector(
             env_fns,
@@ -100,9 +90,7 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     finally:
         if ray.is_initialized():
             ray.shutdown()
-        for proc in procs:
-            proc.terminate()
-            proc.wait(timeout=10)
+        ray_backend.stop_local_servers(procs)
     return 0
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import partial
 
 import torch
@@ -45,7 +45,7 @@ from torchrl_atc.keys import MASK
 from torchrl_atc.modules.ppo import aircraft_transitions, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
 from torchrl_atc.sim.config import REWARD_PRESETS
-from torchrl_atc.training import checkpoint, methods
+from torchrl_atc.training import checkpoint, methods, ray_backend
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import LOGGERS, DayTotals, batch_metrics
 from torchrl_atc.training.devices import DEVICES, learner_device
@@ -69,7 +69,15 @@ class Config:
                                   "along the flight plans); paper (the paper's state)",
                            choices=tuple(methods.FEATURE_SETS))
     scenarios_per_env: int = option(4, "scenarios each environment steps at once", at_least=1)
-    workers: int = option(1, "collector processes, each with its own simulator server", at_least=1)
+    workers: int = option(1, "collector workers, each with its own simulator server", at_least=1)
+    backend: str = option("local", "where the collectors run: local (processes of this machine, each spawning "
+                                   "its server) or ray (TorchRL's RayCollector: Ray actors on the cluster's nodes, "
+                                   "each connecting to a server over tcp; weights pushed after each update)",
+                          choices=("local", "ray"))
+    servers: list[str] = option([], "--backend ray: comma-separated tcp:// server addresses, one per worker "
+                                    "(default: start --workers servers on this machine)")
+    ray_address: str | None = option(None, "--backend ray: an existing cluster ('auto', ray://HOST:10001; "
+                                           "default: start a local one)")
     steps_per_batch: int = option(60, "environment steps per scenario per iteration", at_least=1)
     frames: int = option(40_000, "environment steps (scenario-steps) to train on", at_least=1)
     epochs: int = option(4, "passes over each batch", at_least=1)
@@ -103,7 +111,11 @@ PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
 def train(cfg: Config) -> dict:
     """Train ``cfg.method`` with PPO, checkpointing every iteration; returns the summary."""
-    device = learner_device(cfg.device)  # first, with the logger: refused before any work
+    device = learner_device(cfg.device)  # first, with the logger and Ray: refused before any work
+    if cfg.backend == "ray":
+        ray_backend.ray_module()
+        if cfg.servers and len(cfg.servers) != cfg.workers:
+            raise ValueError(f"--servers names {len(cfg.servers)} servers for {cfg.workers} workers: one each")
     run = RunDir(cfg.runs, cfg.method, cfg.reward).create()
     logger = run.logger(cfg.logger)
     torch.set_num_threads(cfg.threads)
@@ -141,12 +153,18 @@ def train(cfg: Config) -> dict:
     # Collector: each worker steps its own simulator server with a CPU copy of the policy
     # (TorchRL copies it when the learner is elsewhere); new seeds after a resume
     frames_per_batch = cfg.scenarios_per_env * cfg.steps_per_batch * cfg.workers
-    env_fns = [partial(methods.make_env, settings, method, "train", cfg.scenarios_per_env,
-                       cfg.seed + 1000 * (iteration + 1) + w, norms, reward_scale=cfg.reward_scale)
-               for w in range(cfg.workers)]
     remaining = max(cfg.frames - frames_done, frames_per_batch)
+    urls, local_servers = cfg.servers, []
+    if cfg.backend == "ray" and not urls:  # Ray actors connect to servers over tcp: start them here
+        urls, local_servers = ray_backend.start_local_servers(cfg.workers, cfg.source)
+    worker_settings = ([replace(settings, backend="connect", url=url) for url in urls] if cfg.backend == "ray"
+                       else [settings] * cfg.workers)
+    env_fns = [partial(methods.make_env, s, method, "train", cfg.scenarios_per_env, cfg.seed + 1000 * (iteration + 1) + w,
+                       norms, reward_scale=cfg.reward_scale) for w, s in enumerate(worker_settings)]
     on_cpu = dict(policy_device="cpu", env_device="cpu", storing_device="cpu")
-    if cfg.workers == 1:
+    if cfg.backend == "ray":
+        collector = ray_backend.ray_collector(env_fns, models.policy, frames_per_batch, remaining, cfg.ray_address)
+    elif cfg.workers == 1:
         collector = Collector(env_fns[0], models.policy, frames_per_batch=frames_per_batch, total_frames=remaining,
                               **on_cpu)
     else:
@@ -158,6 +176,7 @@ def train(cfg: Config) -> dict:
     days = DayTotals(cfg.scenarios_per_env * cfg.workers, n_flights, cfg.reward_scale)
 
     timing = {"collect_seconds": 0.0, "update_seconds": 0.0, "aircraft_steps": 0}
+    in_sync = []  # Ray: after each update, whether every worker holds the learner's weights
     bar = tqdm(total=cfg.frames, initial=frames_done, desc=f"{method.name} frames")
     waited = time.perf_counter()
     for batch in collector:
@@ -185,6 +204,8 @@ def train(cfg: Config) -> dict:
                 optim.step()
                 losses.append({k: v.item() for k, v in parts.items() if v.numel() == 1} | {"grad_norm": grad_norm.item()})
         collector.update_policy_weights_()
+        if cfg.backend == "ray":
+            in_sync.append(ray_backend.weights_in_sync(collector, models.policy))
         iteration += 1
         frames_done += batch.numel()
         bar.update(batch.numel())
@@ -211,6 +232,7 @@ def train(cfg: Config) -> dict:
         waited = time.perf_counter()
     bar.close()
     collector.shutdown()
+    ray_backend.stop_local_servers(local_servers)
 
     # The greedy policy against the scheduled baseline on validation scenarios (on the CPU, beside its env)
     models.policy.to("cpu")
@@ -223,6 +245,8 @@ def train(cfg: Config) -> dict:
     add_gains(validation)
     summary = {"method": method.name, "config": asdict(cfg), "device": str(device), "iterations": iteration,
                "frames": frames_done, "checkpoint": str(run.checkpoint)} | timing | {"validation": validation}
+    if cfg.backend == "ray":
+        summary["ray"] = {"workers": cfg.workers, "servers": urls, "weights_in_sync": in_sync}
     run.write_summary(summary)
     print(json.dumps({name: round(row["reward_per_aircraft"], 1) for name, row in validation.items()}))
     print(f"checkpoint, logs and summary in {run.path}/")

@@ -69,6 +69,7 @@ class EnvSettings:
     source: str | None = None  # the simulator side's default day when None
     reward: str = "medium"
     backend: str = "spawn"
+    url: str | None = None  # the server of backend "connect"
 
 
 def make_env(settings: EnvSettings, method: Method, split: str, n: int, seed: int, norms=(), scenarios=None,
@@ -77,7 +78,7 @@ def make_env(settings: EnvSettings, method: Method, split: str, n: int, seed: in
     normalisation; ``reward_scale`` scales the reward for the critic (training only)."""
     env = TransformedEnv(
         ATCEnv(settings.source, split=split, scenarios=scenarios, num_scenarios=n, reward=settings.reward,
-               backend=settings.backend, seed=seed, timeout_s=600.0),
+               backend=settings.backend, url=settings.url, seed=seed, timeout_s=600.0),
         Compose(*method.transforms(), *[t.clone() for t in method.fixed_norms], *[t.clone() for t in norms]),
     )
     if reward_scale is not None:
