@@ -41,6 +41,19 @@ def register(groups) -> None:
     add_json(p)
     p.set_defaults(func=_env)
 
+    p = cmds.add_parser("train", help="PPO training throughput: collection and updates per worker count and backend, "
+                                      "the learner on CPU and CUDA, and where scaling saturates")
+    add_source(p, default="elsa")
+    p.add_argument("--frames", type=int, default=1_920, help="environment steps per measurement (default: %(default)s)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="collectors as local processes or Ray actors (default: %(default)s)")
+    p.add_argument("--workers", default="1,2", help="comma-separated worker counts (default: %(default)s)")
+    p.add_argument("--ray-address", default=None, help="--backend ray: an existing cluster (default: a local one)")
+    p.add_argument("--devices", default="cpu", help="comma-separated learner devices to compare, of cpu, cuda; "
+                                                   "cuda is skipped without one (default: %(default)s)")
+    add_json(p)
+    p.set_defaults(func=_train)
+
     p = cmds.add_parser("kbsf", help="KBSF fit time and memory (k-means, kernels, policy iteration) after sampling")
     add_source(p, default="elsa")
     p.add_argument("--samples", type=int, default=600_000,
@@ -142,6 +155,64 @@ def _env(args) -> int:
         env.close()
     figures["steps"] = steps
     figures["ratio"] = figures["nng_steps_per_s"] / figures["inproc_steps_per_s"]
+    emit(figures, args.json)
+    return 0
+
+
+def _train_run(source: str, frames: int, **settings) -> tuple[dict, int]:
+    """A short run of the PPO recipe: (its summary, its epochs)."""
+    import contextlib
+    import sys
+    import tempfile
+
+    from torchrl_atc.recipes import ppo
+
+    with tempfile.TemporaryDirectory() as runs, contextlib.redirect_stdout(sys.stderr):  # stdout: the JSON only
+        cfg = ppo.Config(source=source, frames=frames, steps_per_batch=40, scenarios_per_env=4, epochs=4,
+                         validation_scenarios=1, runs=runs, **settings)
+        return ppo.train(cfg), cfg.epochs
+
+
+def _train(args) -> int:
+    """Collection and update aircraft-steps/s per worker count, measured by short runs of the
+    PPO recipe in this process; and the model of many hosts from them: with W workers, an
+    iteration takes batch / (W·c) to collect (c: one worker's rate, scaling perfectly at best)
+    and batch·epochs / u to learn (u: the update rate), so aircraft-steps/s trained are
+    1 / (1 / (W·c) + epochs / u), which the learner caps at u / epochs; half of that cap is
+    reached at W = u / (epochs·c)."""
+    import torch
+
+    workers = [int(w) for w in args.workers.split(",")]
+    figures = {"source": args.source, "frames": args.frames, "backend": args.backend, "workers": workers}
+    for n in workers:
+        s, epochs = _train_run(args.source, args.frames, workers=n, backend=args.backend, ray_address=args.ray_address,
+                               device="cpu")
+        figures[f"workers{n}"] = {
+            "collect_aircraft_steps_per_s": s["aircraft_steps"] / s["collect_seconds"],
+            "update_aircraft_steps_per_s": s["aircraft_steps"] * epochs / s["update_seconds"],
+            "collect_seconds": s["collect_seconds"], "update_seconds": s["update_seconds"],
+        }
+    one = figures[f"workers{workers[0]}"]
+    for n in workers[1:]:
+        figures[f"collect_ratio_{n}_over_{workers[0]}"] = (figures[f"workers{n}"]["collect_aircraft_steps_per_s"]
+                                                           / one["collect_aircraft_steps_per_s"])
+    per_worker = one["collect_aircraft_steps_per_s"] / workers[0]
+    update = statistics.median(figures[f"workers{n}"]["update_aircraft_steps_per_s"] for n in workers)
+    figures["model"] = {
+        "per_worker_collect_aircraft_steps_per_s": per_worker,
+        "learner_cap_aircraft_steps_per_s": update / epochs,
+        "workers_at_half_the_cap": update / (epochs * per_worker),
+        "trained_aircraft_steps_per_s": {w: 1 / (1 / (w * per_worker) + epochs / update) for w in (1, 2, 4, 8, 16, 32, 64)},
+    }
+    for device in args.devices.split(","):
+        if device == "cuda" and not torch.cuda.is_available():
+            figures["cuda"] = None
+            continue
+        s, epochs = _train_run(args.source, args.frames, workers=1, device=device)
+        figures[f"{device}_update_aircraft_steps_per_s"] = s["aircraft_steps"] * epochs / s["update_seconds"]
+    if "cuda_update_aircraft_steps_per_s" in figures:
+        figures["update_ratio_cuda_over_cpu"] = (figures["cuda_update_aircraft_steps_per_s"]
+                                                 / figures["cpu_update_aircraft_steps_per_s"])
     emit(figures, args.json)
     return 0
 
