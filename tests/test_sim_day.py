@@ -133,3 +133,30 @@ def test_a_fork_flies_on_exactly_as_the_original_and_leaves_it_alone(elsa):
             assert np.array_equal(f.transition.reward[theirs], r.transition.reward[mine])
             assert np.array_equal(f.observation.local[f.observation.scenario == row],
                                   r.observation.local[r.observation.scenario == original])
+
+
+
+def test_an_aircraft_flies_the_same_whatever_else_is_flown_with_it(elsa):
+    # fly()'s window of route segments grows with the aircraft of a call; no trajectory may
+    # depend on it (the prediction flies three speed plans in one call). On schedule, route
+    # points fall on sample instants: a window that ended exactly there (or within the exit
+    # test's microsecond) once declared the aircraft gone mid-route (steps 12, 247, 267 here).
+    from torchrl_atc.sim.kinematics import _PER_AIRCRAFT, fly
+
+    sim = Simulator(elsa)
+    r = sim.reset(np.zeros((1, elsa.n_flights)))
+    rng = np.random.default_rng(5)
+    while not (r.done | r.truncated).all():
+        ids = sim.active_ids
+        args = (sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], sim.offset_mps[ids], sim.entry_s[ids],
+                sim._t0(ids))
+        for horizon_s, substeps in ((60.0, 2), (240.0, 8), (1200.0, 20)):
+            together = [fly(*args, horizon_s, substeps, window)[0] for window in (1, 64)]
+            for name in _PER_AIRCRAFT:
+                assert np.array_equal(getattr(together[0], name), getattr(together[1], name)), (sim.steps, name)
+        if sim.steps[0] % 20 == 0 and len(ids):
+            k = rng.integers(len(ids))  # alone
+            alone = fly(*(a[k:k + 1] if isinstance(a, np.ndarray) else a for a in args), 1200.0, 20, 1)[0]
+            for name in _PER_AIRCRAFT:
+                assert np.array_equal(getattr(alone, name), getattr(together[1], name)[k:k + 1]), (sim.steps, name)
+        r = sim.step(np.full(len(ids), KEEP))

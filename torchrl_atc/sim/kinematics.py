@@ -115,6 +115,7 @@ def fly(
     start = np.maximum(entry_s, t0_s)
     t_samples = t0_s[:, None] + step_s / substeps * np.arange(substeps + 1)
     elapsed = t_samples - start[:, None]  # [N, S+1], < 0 before entry
+    t1 = t0_s + step_s
     last_seg = routes.last_point[flight] - 1
     remaining_first = routes.cum_dist_m[seg + 1] - dist_m
     while True:
@@ -125,24 +126,29 @@ def fly(
         length = routes.seg_len_m[idx_c]
         length[:, 0] = remaining_first
         reach = np.cumsum(np.where(valid, length / v, np.inf), axis=1)  # time to each window end
-        if n == 0 or not np.any(valid[:, -1] & (reach[:, -1] < elapsed[:, -1])):
+        # a window covers the step when its end (short of the route's) is reached strictly
+        # after the last sample and the exit test below: then no result depends on W, so
+        # aircraft flown together or apart fly alike
+        short = valid[:, -1] & ((reach[:, -1] <= elapsed[:, -1]) | (start + reach[:, -1] <= t1 + 1e-6))
+        if n == 0 or not short.any():
             break
         window *= 2
-    n_valid = valid.sum(axis=1)
-    rows = np.arange(n)[:, None]
-    done = (reach[:, None, :] <= elapsed[:, :, None]).sum(axis=2)  # [N, S+1] segments completed
+    n_valid = np.count_nonzero(valid, axis=1)
+    done = np.count_nonzero(reach[:, None, :] <= elapsed[:, :, None], axis=2)  # [N, S+1] segments completed
     exited = done >= n_valid[:, None]
     w = np.minimum(done, n_valid[:, None] - 1)  # window segment each sample lies on
     # time and distance at the start of that segment (its end, for samples after the exit)
-    reach_prev = np.where(exited, reach[rows, w], np.where(w > 0, reach[rows, w - 1], 0.0))
-    seg_j = idx_c[rows, w]
+    at = w + (window * np.arange(n))[:, None]  # [N, S+1] into the flattened [N, W] arrays
+    reach_flat = reach.ravel()
+    reach_prev = np.where(exited, reach_flat[at], np.where(w > 0, reach_flat[at - 1], 0.0))
+    seg_j = idx_c.ravel()[at]
     base = np.where(exited, routes.cum_dist_m[seg_j + 1], np.where(w > 0, routes.cum_dist_m[seg_j], dist_m[:, None]))
-    d_j = base + v[rows, w] * (elapsed - reach_prev)
+    d_j = base + v.ravel()[at] * (elapsed - reach_prev)
 
     frac = np.minimum(np.maximum(routes.fraction(seg_j, d_j), 0.0), 1.0)
-    alt = routes.altitude_m[seg_j] + frac * (routes.altitude_m[seg_j + 1] - routes.altitude_m[seg_j])
+    alt_j = routes.altitude_m[seg_j]
+    alt = alt_j + frac * (routes.altitude_m[seg_j + 1] - alt_j)
     exit_s = start + reach[np.arange(n), n_valid - 1]
-    t1 = t0_s + step_s
     left = exit_s <= t1 + 1e-6  # whole-second schedules end on grid instants; ignore rounding
     end = np.minimum(exit_s, t1)
     dist_end = np.minimum(d_j[:, -1], routes.total_dist_m[flight])

@@ -45,7 +45,12 @@ class Prediction:
 
 def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
     """The :class:`Prediction` of every current agent of ``sim`` (a
-    :class:`~torchrl_atc.sim.simulator.Simulator`), aligned with its active ids."""
+    :class:`~torchrl_atc.sim.simulator.Simulator`), aligned with its active ids.
+
+    One pass for all: the trajectories of everyone keeping its speed and of each agent a
+    speed step faster and slower are flown together, the pairs near each other at some
+    step boundary come from one tree over every boundary's positions, and the closest
+    passes of all three from one evaluation over their pairs."""
     cfg = sim.config
     agents = sim.active_ids
     horizon_s = horizon_steps * cfg.step_s
@@ -54,26 +59,27 @@ def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
     upto = int(np.searchsorted(sim._key_sorted, sim._clock_s + horizon_s, side="right"))
     inbound = sim._order[sim._admitted:upto]
     present = np.concatenate((agents, inbound))
-    n_a, substeps = len(agents), horizon_steps * samples_per_step
+    n, n_a, substeps = len(present), len(agents), horizon_steps * samples_per_step
 
-    def flown(ids: np.ndarray, offset: np.ndarray):
-        traj, _ = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
-                      sim._t0(ids), horizon_s, substeps, 4 * horizon_steps)
-        return traj
-
-    keep = flown(present, sim.offset_mps[present])
-    band = cfg.max_speed_offset_mps
-    faster = flown(agents, np.minimum(sim.offset_mps[agents] + cfg.speed_step_mps, band))
-    slower = flown(agents, np.maximum(sim.offset_mps[agents] - cfg.speed_step_mps, -band))
+    # rows [0, n): everyone keeps its speed; [n, n + n_a): each agent faster; then slower
+    # (kinematics does not depend on who else is flown)
+    band, own = cfg.max_speed_offset_mps, sim.offset_mps[agents]
+    ids = np.concatenate((present, agents, agents))
+    offset = np.concatenate((sim.offset_mps[present], np.minimum(own + cfg.speed_step_mps, band),
+                             np.maximum(own - cfg.speed_step_mps, -band)))
+    traj, _ = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
+                  sim._t0(ids), horizon_s, substeps, 4 * horizon_steps)
+    units = traj.sample_units(slice(None))  # [n + 2 n_a, S+1, 3]
 
     # pairs that may pass within the cap: near each other at some step boundary, give or take
-    # how far anyone flies in half a step
-    scenario = sim.scenario_of[present]
-    reach = MISS_CAP_M + keep.max_speed_mps * cfg.step_s + cfg.speed_step_mps * horizon_s
-    n = len(present)
-    found = [i * n + j for i, j in (ScenarioTree(keep.unit_at(s), scenario).pairs(reach)
-                                    for s in range(0, substeps + 1, samples_per_step))]
-    i, j = np.divmod(np.unique(np.concatenate(found)), n)
+    # how far anyone flies in half a step (the fastest of all three trajectories: a bound is
+    # all this needs, and a pair farther apart passes farther than the cap). The boundaries
+    # are told apart as scenarios are, so one tree finds the pairs of every boundary.
+    reach = MISS_CAP_M + traj.max_speed_mps * cfg.step_s + cfg.speed_step_mps * horizon_s
+    boundaries = units[:n, ::samples_per_step]  # [n, H+1, 3]
+    layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + sim.scenario_of[present]
+    p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
+    i, j = np.divmod(np.unique(p % n * n + q % n), n)
     if len(i) == 0:
         return Prediction.nothing(n_a, horizon_s)
     i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
@@ -81,28 +87,26 @@ def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
     i, j = i[mine], j[mine]
     if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
         lim = cfg.vertical_separation_m - VERTICAL_EPS_M
-        dh = keep.altitude_m[j] - keep.altitude_m[i]
+        dh = traj.altitude_m[j] - traj.altitude_m[i]
         near = ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
         i, j = i[near], j[near]
         if len(i) == 0:
             return Prediction.nothing(n_a, horizon_s)
 
-    t = keep.t0_s[:, None] + horizon_s / substeps * np.arange(substeps + 1)  # [N, S+1]
-    everyone = keep.sample_units(np.arange(len(present)))  # each aircraft's samples once, then per pair
-    units_j, alt_j, window_j = everyone[j], keep.altitude_m[j], (keep.start_s[j], keep.end_s[j])
+    # each agent's row in the three trajectories against its partner keeping its speed
+    m = len(i)
+    a, b = np.concatenate((i, n + i, n + n_a + i)), np.concatenate((j, j, j))
+    t = traj.t0_s[b, None] + horizon_s / substeps * np.arange(substeps + 1)  # [3m, S+1]
     vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
-    out = []
-    for traj, units in ((keep, everyone), (faster, None), (slower, None)):
-        units = units if units is not None else traj.sample_units(np.arange(n_a))
-        miss, when = _closest(units[i], traj.altitude_m[i], (traj.start_s[i], traj.end_s[i]),
-                              units_j, alt_j, window_j, t[j], vertical)
-        best = np.full(n_a, MISS_CAP_M)
-        np.minimum.at(best, i, np.minimum(miss, MISS_CAP_M))
-        at = np.full(n_a, horizon_s)
-        hit = (miss <= best[i]) & (miss < MISS_CAP_M)  # the pair that sets each agent's closest pass
-        at[i[hit]] = (when - t[j][:, 0])[hit]
-        out.append((best, at))
-    return Prediction(out[0][0], out[0][1], out[1][0], out[2][0])
+    miss, when = _closest(units[a], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
+                          units[b], traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t, vertical)
+    best = np.full(3 * n_a, MISS_CAP_M)
+    np.minimum.at(best, np.repeat(np.arange(3) * n_a, m) + np.concatenate((i, i, i)), np.minimum(miss, MISS_CAP_M))
+    best = best.reshape(3, n_a)
+    at = np.full(n_a, horizon_s)
+    hit = (miss[:m] <= best[0, i]) & (miss[:m] < MISS_CAP_M)  # the pair that sets each agent's closest pass
+    at[i[hit]] = (when[:m] - t[:m, 0])[hit]
+    return Prediction(best[0], at, best[1], best[2])
 
 
 def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):
