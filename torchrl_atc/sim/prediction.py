@@ -43,9 +43,11 @@ class Prediction:
         return cls(cap, np.full(n, horizon_s), cap.copy(), cap.copy())
 
 
-def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
+def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tuple[Prediction, int]:
     """The :class:`Prediction` of every current agent of ``sim`` (a
-    :class:`~torchrl_atc.sim.simulator.Simulator`), aligned with its active ids.
+    :class:`~torchrl_atc.sim.simulator.Simulator`), aligned with its active ids, and a
+    guess of the route window for the next call (``window``: this call's guess, see
+    :func:`~torchrl_atc.sim.kinematics.fly`).
 
     One pass for all: the trajectories of everyone keeping its speed and of each agent a
     speed step faster and slower are flown together, the pairs near each other at some
@@ -55,7 +57,7 @@ def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
     agents = sim.active_ids
     horizon_s = horizon_steps * cfg.step_s
     if horizon_steps <= 0 or len(agents) == 0:
-        return Prediction.nothing(len(agents), horizon_s)
+        return Prediction.nothing(len(agents), horizon_s), window
     upto = int(np.searchsorted(sim._key_sorted, sim._clock_s + horizon_s, side="right"))
     inbound = sim._order[sim._admitted:upto]
     present = np.concatenate((agents, inbound))
@@ -67,8 +69,8 @@ def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
     ids = np.concatenate((present, agents, agents))
     offset = np.concatenate((sim.offset_mps[present], np.minimum(own + cfg.speed_step_mps, band),
                              np.maximum(own - cfg.speed_step_mps, -band)))
-    traj, _ = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
-                  sim._t0(ids), horizon_s, substeps, 4 * horizon_steps)
+    traj, window = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
+                       sim._t0(ids), horizon_s, substeps, window)
     units = traj.sample_units(slice(None))  # [n + 2 n_a, S+1, 3]
 
     # pairs that may pass within the cap: near each other at some step boundary, give or take
@@ -79,9 +81,10 @@ def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
     boundaries = units[:n, ::samples_per_step]  # [n, H+1, 3]
     layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + sim.scenario_of[present]
     p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
-    i, j = np.divmod(np.unique(p % n * n + q % n), n)
+    key = np.sort(p % n * n + q % n)
+    i, j = np.divmod(np.concatenate((key[:1], key[1:][key[1:] != key[:-1]])), n)  # each pair once, in key order
     if len(i) == 0:
-        return Prediction.nothing(n_a, horizon_s)
+        return Prediction.nothing(n_a, horizon_s), window
     i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
     mine = i < n_a
     i, j = i[mine], j[mine]
@@ -91,7 +94,7 @@ def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
         near = ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
         i, j = i[near], j[near]
         if len(i) == 0:
-            return Prediction.nothing(n_a, horizon_s)
+            return Prediction.nothing(n_a, horizon_s), window
 
     # each agent's row in the three trajectories against its partner keeping its speed
     m = len(i)
@@ -106,7 +109,7 @@ def predict(sim, horizon_steps: int, samples_per_step: int) -> Prediction:
     at = np.full(n_a, horizon_s)
     hit = (miss[:m] <= best[0, i]) & (miss[:m] < MISS_CAP_M)  # the pair that sets each agent's closest pass
     at[i[hit]] = (when[:m] - t[:m, 0])[hit]
-    return Prediction(best[0], at, best[1], best[2])
+    return Prediction(best[0], at, best[1], best[2]), window
 
 
 def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):

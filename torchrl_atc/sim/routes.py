@@ -51,6 +51,8 @@ class Routes:
         self.seg_angle = np.zeros(n_p)
         self.seg_angle[i] = central_angle(self.unit[i], self.unit[i + 1])
         self.seg_len_m = self.seg_angle * EARTH_RADIUS_M
+        self._tiny = self.seg_angle < 1e-12
+        self._sin_angle = np.where(self._tiny, 1.0, np.sin(self.seg_angle))
         dur = np.zeros(n_p)
         dur[i] = self.time_s[i + 1] - self.time_s[i]
         if np.any(dur[i] <= 0):
@@ -99,13 +101,13 @@ class Routes:
         instants just before an aircraft enters or after it leaves. Altitude is linear in
         the distance and held constant outside the segment.
         """
-        a, b = self.unit[seg], self.unit[seg + 1]
+        a, b = self.unit.take(seg, axis=0), self.unit.take(seg + 1, axis=0)
         omega = self.seg_angle[seg]
         frac = self.fraction(seg, dist_m)
         # sin(xω)/sin(ω) tends to x for a (near) zero-length segment
-        tiny = omega < 1e-12
-        s = np.where(tiny, 1.0, np.sin(omega))
-        wa = np.where(tiny, 1.0 - frac, np.sin((1.0 - frac) * omega) / s)[:, None]
+        tiny, s = self._tiny[seg], self._sin_angle[seg]
+        rest = 1.0 - frac
+        wa = np.where(tiny, rest, np.sin(rest * omega) / s)[:, None]
         wb = np.where(tiny, frac, np.sin(frac * omega) / s)[:, None]
         u = wa * a + wb * b
         u /= np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
@@ -120,11 +122,11 @@ class Routes:
 
     def direction(self, unit: np.ndarray, seg: np.ndarray) -> np.ndarray:
         """Unit tangent vectors [N, 3] at positions ``unit`` towards the end of segment ``seg``."""
-        b = self.unit[seg + 1]
+        b = self.unit.take(seg + 1, axis=0)
         t = b - np.einsum("ij,ij->i", unit, b)[:, None] * unit
         n = np.sqrt(np.einsum("ij,ij->i", t, t))[:, None]
         # at the very end point: the direction in which the segment arrives there
-        return np.where(n > 1e-12, t / np.maximum(n, 1e-300), self._arrival_dir[seg])
+        return np.where(n > 1e-12, t / np.maximum(n, 1e-300), self._arrival_dir.take(seg, axis=0))
 
     def scheduled_distance(self, flight: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         """Distance (m) the schedule has flown at absolute time ``t_s`` (0 before, total after)."""

@@ -96,6 +96,8 @@ class Simulator:
         self.routes = Routes(plans)
         self.n_flights = plans.n_flights
         self._window = 4
+        self._prediction_window = 4 * self.config.prediction_steps
+        """Guesses of how many route segments a step and a prediction span (see :func:`fly`)."""
         self.observing = True
         """False: steps return the agents' ids but no observation features (faster: what what-if
         rollouts on a :meth:`fork` need, which only count rewards)."""
@@ -162,7 +164,8 @@ class Simulator:
         n_f, n_b = self.n_flights, len(rows)
         ids = (rows[:, None] * n_f + np.arange(n_f)).ravel()
         new = object.__new__(Simulator)
-        new.config, new.routes, new.n_flights, new._window = self.config, self.routes, n_f, self._window
+        new.config, new.routes, new.n_flights = self.config, self.routes, n_f
+        new._window, new._prediction_window = self._window, self._prediction_window
         new.observing = False
         new.n_scenarios = n_b
         new.flight_of = np.tile(np.arange(n_f), n_b)
@@ -443,6 +446,8 @@ class Simulator:
         if not self.observing:
             return Observation.empty(ids, sc, flight), within
         kin = self._kinematic(ids, unit, alt)
+        prediction, self._prediction_window = predict(self, cfg.prediction_steps, cfg.prediction_samples_per_step,
+                                                      self._prediction_window)
         obs = observe(
             ids,
             sc,
@@ -455,7 +460,7 @@ class Simulator:
             cfg.neighbourhood_radius_m,
             (cfg.geohash_coarse, cfg.geohash_fine),
             cfg.speed_step_mps,
-            predict(self, cfg.prediction_steps, cfg.prediction_samples_per_step),
+            prediction,
         )
         return obs, within
 
