@@ -134,7 +134,7 @@ def fly(
             break
         window *= 2
     n_valid = np.count_nonzero(valid, axis=1)
-    done = np.count_nonzero(reach[:, None, :] <= elapsed[:, :, None], axis=2)  # [N, S+1] segments completed
+    done = (reach[:, :, None] <= elapsed[:, None, :]).sum(axis=1)  # [N, S+1] segments completed
     exited = done >= n_valid[:, None]
     w = np.minimum(done, n_valid[:, None] - 1)  # window segment each sample lies on
     # time and distance at the start of that segment (its end, for samples after the exit)

@@ -24,7 +24,7 @@ from torchrl_atc.geodesy import from_unit_vectors
 from torchrl_atc.keys import LOCAL_FEATURES, NEIGHBOUR_FEATURES
 from torchrl_atc.sim.geohash import grid_counts
 from torchrl_atc.sim.prediction import Prediction
-from torchrl_atc.sim.proximity import ScenarioTree
+from torchrl_atc.sim.proximity import ScenarioTree, norm
 
 
 @dataclass
@@ -107,13 +107,13 @@ def observe(
     rate = pos_dot_vel / norm
     # the ownship's frame: its heading, and its right (heading × up)
     heading = kin.velocity_mps / speed[:, None]
-    right = np.cross(heading, kin.unit)
+    right = _cross(heading, kin.unit)
     # closest approach of the straight relative motion, from now on; and with the ownship a
-    # speed step faster or slower (its velocity along its heading changes, the neighbour's not)
-    t_cpa, d_cpa = _closest_approach(rel_pos, rel_vel)
+    # speed step faster or slower (its velocity along its heading changes, the neighbour's not),
+    # the three in one pass
     step = speed_step_mps * heading[:, None, :]
-    _, d_faster = _closest_approach(rel_pos, rel_vel - step)
-    _, d_slower = _closest_approach(rel_pos, rel_vel + step)
+    t_cpa, d_cpa = _closest_approach(np.stack((rel_pos, rel_pos, rel_pos)), np.stack((rel_vel, rel_vel - step, rel_vel + step)))
+    t_cpa, (d_cpa, d_faster, d_slower) = t_cpa[0], d_cpa
     neighbours = _columns((len(ids), n_neighbours), NEIGHBOUR_FEATURES, {
         "distance_m": np.where(found, dist, neighbourhood_radius_m),
         "range_rate_mps": np.where(found, rate, 0.0),
@@ -141,7 +141,13 @@ def observe(
 def _closest_approach(rel_pos: np.ndarray, rel_vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(time s ≥ 0, distance m) of the closest approach of straight relative motions [..., 3]."""
     t = np.maximum(-np.einsum("...d,...d->...", rel_pos, rel_vel) / np.maximum(np.einsum("...d,...d->...", rel_vel, rel_vel), 1e-9), 0.0)
-    return t, np.linalg.norm(rel_pos + rel_vel * t[..., None], axis=-1)
+    return t, norm(rel_pos + rel_vel * t[..., None])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """[N, 3] cross products of [N, 3] vectors: ``np.cross``'s products and differences, without its overhead."""
+    a0, a1, a2, b0, b1, b2 = a[:, 0], a[:, 1], a[:, 2], b[:, 0], b[:, 1], b[:, 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
 def _columns(shape, names: tuple[str, ...], values: dict[str, np.ndarray]) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 
 from torchrl_atc.geodesy import EARTH_RADIUS_M
 from torchrl_atc.sim.kinematics import fly
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, norm
 
 MISS_CAP_M = 50_000.0
 """Choice: a predicted miss of more than 50 km (five separation minima) is reported as 50 km:
@@ -119,7 +119,7 @@ def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):
     r0 = (unit_b[:, :-1] - unit_a[:, :-1]) * EARTH_RADIUS_M  # [M, S, 3]
     dr = (unit_b[:, 1:] - unit_a[:, 1:]) * EARTH_RADIUS_M - r0
     tau = np.clip(-np.einsum("msk,msk->ms", r0, dr) / np.maximum(np.einsum("msk,msk->ms", dr, dr), 1e-9), 0.0, 1.0)
-    dist = np.linalg.norm(r0 + dr * tau[..., None], axis=-1)
+    dist = norm(r0 + dr * tau[..., None])
     at = t[:, :-1] + tau * (t[:, 1:] - t[:, :-1])
     ok = (at >= np.maximum(window_a[0], window_b[0])[:, None]) & (at <= np.minimum(window_a[1], window_b[1])[:, None])
     if vertical_m is not None:

@@ -34,6 +34,12 @@ def arc_m(chord: np.ndarray) -> np.ndarray:
     return 2.0 * EARTH_RADIUS_M * np.arcsin(np.minimum(chord / (2.0 * EARTH_RADIUS_M), 1.0))
 
 
+def norm(x: np.ndarray) -> np.ndarray:
+    """The Euclidean norm over the last axis, as ``np.linalg.norm(x, axis=-1)`` computes it
+    (the same sums in the same order), without its per-call checks."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
+
+
 def _coords(unit: np.ndarray, scenario: np.ndarray) -> np.ndarray:
     xyz = unit * EARTH_RADIUS_M
     xyz[:, 0] += scenario * _SCENARIO_GAP_M

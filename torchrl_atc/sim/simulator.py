@@ -29,7 +29,7 @@ from torchrl_atc.sim.config import SimConfig
 from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
 from torchrl_atc.sim.observations import Kinematic, Observation, observe
 from torchrl_atc.sim.prediction import predict
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, separation_lost
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, norm, separation_lost
 
 WAITING, ACTIVE, LEFT = 0, 1, 2
 
@@ -490,7 +490,7 @@ class Simulator:
 
 
 def _chord(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(a - b, axis=-1) * EARTH_RADIUS_M
+    return norm(a - b) * EARTH_RADIUS_M
 
 
 __all__ = ["Simulator", "StepResult", "Transition", "WAITING", "ACTIVE", "LEFT"]
