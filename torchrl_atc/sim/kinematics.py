@@ -73,12 +73,12 @@ class Trajectory:
 
     def unit_at(self, sample: int) -> np.ndarray:
         """[N, 3] positions (unit vectors) of everyone at one sample."""
-        return self.routes.position(self.sample_seg[:, sample], self.sample_dist_m[:, sample])[0]
+        return self.routes.unit_at(self.sample_seg[:, sample], self.sample_dist_m[:, sample])
 
     def sample_units(self, rows: np.ndarray) -> np.ndarray:
         """[M, S+1, 3] positions at every sample of the aircraft ``rows``."""
         seg, dist = self.sample_seg[rows], self.sample_dist_m[rows]
-        return self.routes.position(seg.ravel(), dist.ravel())[0].reshape(*seg.shape, 3)
+        return self.routes.unit_at(seg.ravel(), dist.ravel()).reshape(*seg.shape, 3)
 
 
 _PER_AIRCRAFT = (

@@ -101,9 +101,18 @@ class Routes:
         instants just before an aircraft enters or after it leaves. Altitude is linear in
         the distance and held constant outside the segment.
         """
+        frac = self.fraction(seg, dist_m)
+        f = np.minimum(np.maximum(frac, 0.0), 1.0)
+        return self._along(seg, frac), (1.0 - f) * self.altitude_m[seg] + f * self.altitude_m[seg + 1]
+
+    def unit_at(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
+        """The unit vectors of :meth:`position` alone."""
+        return self._along(seg, self.fraction(seg, dist_m))
+
+    def _along(self, seg: np.ndarray, frac: np.ndarray) -> np.ndarray:
+        """Unit vectors [N, 3] a fraction ``frac`` along segment ``seg``'s great circle."""
         a, b = self.unit.take(seg, axis=0), self.unit.take(seg + 1, axis=0)
         omega = self.seg_angle[seg]
-        frac = self.fraction(seg, dist_m)
         # sin(xω)/sin(ω) tends to x for a (near) zero-length segment
         tiny, s = self._tiny[seg], self._sin_angle[seg]
         rest = 1.0 - frac
@@ -111,9 +120,7 @@ class Routes:
         wb = np.where(tiny, frac, np.sin(frac * omega) / s)[:, None]
         u = wa * a + wb * b
         u /= np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
-        f = np.minimum(np.maximum(frac, 0.0), 1.0)
-        alt = (1.0 - f) * self.altitude_m[seg] + f * self.altitude_m[seg + 1]
-        return u, alt
+        return u
 
     def fraction(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
         """How far along segment ``seg`` distance ``dist_m`` lies (0 on a zero-length one)."""

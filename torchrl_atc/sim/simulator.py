@@ -401,11 +401,16 @@ class Simulator:
         else:
             maybe = slice(None)
         if len(i):
+            if ta is tb:  # both ends in one pass
+                both = ta.sample_units(np.concatenate((i, j)))
+                unit_i, unit_j = both[:len(i)], both[len(i):]
+            else:
+                unit_i, unit_j = ta.sample_units(i), tb.sample_units(j)
             lost[maybe] = separation_lost(
-                ta.sample_units(i),
+                unit_i,
                 ta.altitude_m[i],
                 (ta.start_s[i], ta.end_s[i]),
-                tb.sample_units(j),
+                unit_j,
                 tb.altitude_m[j],
                 (tb.start_s[j], tb.end_s[j]),
                 ta.t0_s[i],
