@@ -133,14 +133,14 @@ def fly(
         if n == 0 or not short.any():
             break
         window *= 2
-    n_valid = np.count_nonzero(valid, axis=1)
+    n_valid = np.minimum(last_seg - seg + 1, window)  # valid window segments (seg <= last_seg)
     done = (reach[:, :, None] <= elapsed[:, None, :]).sum(axis=1)  # [N, S+1] segments completed
     exited = done >= n_valid[:, None]
     w = np.minimum(done, n_valid[:, None] - 1)  # window segment each sample lies on
     # time and distance at the start of that segment (its end, for samples after the exit)
     at = w + (window * np.arange(n))[:, None]  # [N, S+1] into the flattened [N, W] arrays
-    reach_flat = reach.ravel()
-    reach_prev = np.where(exited, reach_flat[at], np.where(w > 0, reach_flat[at - 1], 0.0))
+    reach_before = np.concatenate((np.zeros((n, 1)), reach), axis=1).ravel()  # time to each window start
+    reach_prev = reach_before[at + np.arange(n)[:, None] + exited]  # its start (its end once exited)
     seg_j = idx_c.ravel()[at]
     base = np.where(exited, routes.cum_dist_m[seg_j + 1], np.where(w > 0, routes.cum_dist_m[seg_j], dist_m[:, None]))
     d_j = base + v.ravel()[at] * (elapsed - reach_prev)
@@ -167,6 +167,6 @@ def fly(
         seg=seg_j[:, -1],
         left=left,
         mean_speed_mps=mean_speed,
-        max_speed_mps=float(np.max(np.where(valid, v, 0.0), initial=0.0)),
+        max_speed_mps=float(np.max(v, initial=0.0)),  # beyond the route's end, v repeats its last segment's
     )
     return traj, int(np.max(w[:, -1], initial=0)) + 2
