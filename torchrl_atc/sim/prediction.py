@@ -82,19 +82,18 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + sim.scenario_of[present]
     p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
     key = np.sort(p % n * n + q % n)
-    i, j = np.divmod(np.concatenate((key[:1], key[1:][key[1:] != key[:-1]])), n)  # each pair once, in key order
-    if len(i) == 0:
-        return Prediction.nothing(n_a, horizon_s), window
-    i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
-    mine = i < n_a
-    i, j = i[mine], j[mine]
+    key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
+    i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
     if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
         lim = cfg.vertical_separation_m - VERTICAL_EPS_M
         dh = traj.altitude_m[j] - traj.altitude_m[i]
-        near = ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
+        near = ~((dh.min(axis=1) >= lim) | (dh.max(axis=1) <= -lim))
         i, j = i[near], j[near]
-        if len(i) == 0:
-            return Prediction.nothing(n_a, horizon_s), window
+    i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
+    mine = i < n_a
+    i, j = i[mine], j[mine]
+    if len(i) == 0:
+        return Prediction.nothing(n_a, horizon_s), window
 
     # each agent's row in the three trajectories against its partner keeping its speed
     m = len(i)
