@@ -73,12 +73,12 @@ class Trajectory:
 
     def unit_at(self, sample: int) -> np.ndarray:
         """[N, 3] positions (unit vectors) of everyone at one sample."""
-        return self.routes.position(self.sample_seg[:, sample], self.sample_dist_m[:, sample])[0]
+        return self.routes.unit_at(self.sample_seg[:, sample], self.sample_dist_m[:, sample])
 
     def sample_units(self, rows: np.ndarray) -> np.ndarray:
         """[M, S+1, 3] positions at every sample of the aircraft ``rows``."""
         seg, dist = self.sample_seg[rows], self.sample_dist_m[rows]
-        return self.routes.position(seg.ravel(), dist.ravel())[0].reshape(*seg.shape, 3)
+        return self.routes.unit_at(seg.ravel(), dist.ravel()).reshape(*seg.shape, 3)
 
 
 _PER_AIRCRAFT = (
@@ -115,6 +115,7 @@ def fly(
     start = np.maximum(entry_s, t0_s)
     t_samples = t0_s[:, None] + step_s / substeps * np.arange(substeps + 1)
     elapsed = t_samples - start[:, None]  # [N, S+1], < 0 before entry
+    t1 = t0_s + step_s
     last_seg = routes.last_point[flight] - 1
     remaining_first = routes.cum_dist_m[seg + 1] - dist_m
     while True:
@@ -125,24 +126,29 @@ def fly(
         length = routes.seg_len_m[idx_c]
         length[:, 0] = remaining_first
         reach = np.cumsum(np.where(valid, length / v, np.inf), axis=1)  # time to each window end
-        if n == 0 or not np.any(valid[:, -1] & (reach[:, -1] < elapsed[:, -1])):
+        # a window covers the step when its end (short of the route's) is reached strictly
+        # after the last sample and the exit test below: then no result depends on W, so
+        # aircraft flown together or apart fly alike
+        short = valid[:, -1] & ((reach[:, -1] <= elapsed[:, -1]) | (start + reach[:, -1] <= t1 + 1e-6))
+        if n == 0 or not short.any():
             break
         window *= 2
-    n_valid = valid.sum(axis=1)
-    rows = np.arange(n)[:, None]
-    done = (reach[:, None, :] <= elapsed[:, :, None]).sum(axis=2)  # [N, S+1] segments completed
+    n_valid = np.minimum(last_seg - seg + 1, window)  # valid window segments (seg <= last_seg)
+    done = (reach[:, :, None] <= elapsed[:, None, :]).sum(axis=1)  # [N, S+1] segments completed
     exited = done >= n_valid[:, None]
     w = np.minimum(done, n_valid[:, None] - 1)  # window segment each sample lies on
     # time and distance at the start of that segment (its end, for samples after the exit)
-    reach_prev = np.where(exited, reach[rows, w], np.where(w > 0, reach[rows, w - 1], 0.0))
-    seg_j = idx_c[rows, w]
+    at = w + (window * np.arange(n))[:, None]  # [N, S+1] into the flattened [N, W] arrays
+    reach_before = np.concatenate((np.zeros((n, 1)), reach), axis=1).ravel()  # time to each window start
+    reach_prev = reach_before[at + np.arange(n)[:, None] + exited]  # its start (its end once exited)
+    seg_j = idx_c.ravel()[at]
     base = np.where(exited, routes.cum_dist_m[seg_j + 1], np.where(w > 0, routes.cum_dist_m[seg_j], dist_m[:, None]))
-    d_j = base + v[rows, w] * (elapsed - reach_prev)
+    d_j = base + v.ravel()[at] * (elapsed - reach_prev)
 
     frac = np.minimum(np.maximum(routes.fraction(seg_j, d_j), 0.0), 1.0)
-    alt = routes.altitude_m[seg_j] + frac * (routes.altitude_m[seg_j + 1] - routes.altitude_m[seg_j])
+    alt_j = routes.altitude_m[seg_j]
+    alt = alt_j + frac * (routes.altitude_m[seg_j + 1] - alt_j)
     exit_s = start + reach[np.arange(n), n_valid - 1]
-    t1 = t0_s + step_s
     left = exit_s <= t1 + 1e-6  # whole-second schedules end on grid instants; ignore rounding
     end = np.minimum(exit_s, t1)
     dist_end = np.minimum(d_j[:, -1], routes.total_dist_m[flight])
@@ -161,6 +167,6 @@ def fly(
         seg=seg_j[:, -1],
         left=left,
         mean_speed_mps=mean_speed,
-        max_speed_mps=float(np.max(np.where(valid, v, 0.0), initial=0.0)),
+        max_speed_mps=float(np.max(v, initial=0.0)),  # beyond the route's end, v repeats its last segment's
     )
     return traj, int(np.max(w[:, -1], initial=0)) + 2

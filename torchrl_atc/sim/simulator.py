@@ -29,7 +29,7 @@ from torchrl_atc.sim.config import SimConfig
 from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
 from torchrl_atc.sim.observations import Kinematic, Observation, observe
 from torchrl_atc.sim.prediction import predict
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, separation_lost
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, norm, separation_lost
 
 WAITING, ACTIVE, LEFT = 0, 1, 2
 
@@ -96,6 +96,8 @@ class Simulator:
         self.routes = Routes(plans)
         self.n_flights = plans.n_flights
         self._window = 4
+        self._prediction_window = 4 * self.config.prediction_steps
+        """Guesses of how many route segments a step and a prediction span (see :func:`fly`)."""
         self.observing = True
         """False: steps return the agents' ids but no observation features (faster: what what-if
         rollouts on a :meth:`fork` need, which only count rewards)."""
@@ -162,7 +164,8 @@ class Simulator:
         n_f, n_b = self.n_flights, len(rows)
         ids = (rows[:, None] * n_f + np.arange(n_f)).ravel()
         new = object.__new__(Simulator)
-        new.config, new.routes, new.n_flights, new._window = self.config, self.routes, n_f, self._window
+        new.config, new.routes, new.n_flights = self.config, self.routes, n_f
+        new._window, new._prediction_window = self._window, self._prediction_window
         new.observing = False
         new.n_scenarios = n_b
         new.flight_of = np.tile(np.arange(n_f), n_b)
@@ -393,16 +396,21 @@ class Simulator:
             # minimum at every sample is separated throughout, whatever the horizontal
             dh = tb.altitude_m[j] - ta.altitude_m[i]
             lim = vertical - VERTICAL_EPS_M
-            maybe = np.flatnonzero(~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1)))
+            maybe = np.flatnonzero(~((dh.min(axis=1) >= lim) | (dh.max(axis=1) <= -lim)))
             i, j = i[maybe], j[maybe]
         else:
             maybe = slice(None)
         if len(i):
+            if ta is tb:  # both ends in one pass
+                both = ta.sample_units(np.concatenate((i, j)))
+                unit_i, unit_j = both[:len(i)], both[len(i):]
+            else:
+                unit_i, unit_j = ta.sample_units(i), tb.sample_units(j)
             lost[maybe] = separation_lost(
-                ta.sample_units(i),
+                unit_i,
                 ta.altitude_m[i],
                 (ta.start_s[i], ta.end_s[i]),
-                tb.sample_units(j),
+                unit_j,
                 tb.altitude_m[j],
                 (tb.start_s[j], tb.end_s[j]),
                 ta.t0_s[i],
@@ -443,6 +451,8 @@ class Simulator:
         if not self.observing:
             return Observation.empty(ids, sc, flight), within
         kin = self._kinematic(ids, unit, alt)
+        prediction, self._prediction_window = predict(self, cfg.prediction_steps, cfg.prediction_samples_per_step,
+                                                      self._prediction_window)
         obs = observe(
             ids,
             sc,
@@ -455,7 +465,7 @@ class Simulator:
             cfg.neighbourhood_radius_m,
             (cfg.geohash_coarse, cfg.geohash_fine),
             cfg.speed_step_mps,
-            predict(self, cfg.prediction_steps, cfg.prediction_samples_per_step),
+            prediction,
         )
         return obs, within
 
@@ -485,7 +495,7 @@ class Simulator:
 
 
 def _chord(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(a - b, axis=-1) * EARTH_RADIUS_M
+    return norm(a - b) * EARTH_RADIUS_M
 
 
 __all__ = ["Simulator", "StepResult", "Transition", "WAITING", "ACTIVE", "LEFT"]
