@@ -197,7 +197,9 @@ def test_the_collection_bar_counts_aircraft_transitions_up_to_the_request(synthe
     from torchrl_atc.objectives.kbsf import collect_transitions
 
     make_env = partial(ATCEnv, synthetic_day, split="train", num_scenarios=2, backend="inproc")
+    torch.manual_seed(0)  # the random policy's actions, so how many transitions each batch holds
     samples = collect_transitions(make_env, 300, frames_per_batch=20, progress=True)
     bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
     collected = int(re.search(r"([\d,]+) collected, 300 drawn from them", bar).group(1).replace(",", ""))
-    assert len(samples) == 300 < collected and " 300/300 [" in bar  # the surplus beside, not in, the count
+    # the count stops at the request; what the last batch brought beyond it is said beside
+    assert len(samples) == 300 <= collected and " 300/300 [" in bar

@@ -25,15 +25,21 @@ def two_nodes():
 
 
 def test_ppo_trains_on_two_ray_nodes_with_the_workers_weights_synchronised(two_nodes, synthetic_day, tmp_path):
+    import os
+
     import ray
 
+    from torchrl_atc.bridge import auth
     from torchrl_atc.recipes import ppo
     from torchrl_atc.training import checkpoint
     from torchrl_atc.training.checkpoint import RunDir
 
     cfg = ppo.Config(source=synthetic_day, runs=str(tmp_path), backend="ray", workers=2, ray_address=two_nodes.address,
                      frames=480, steps_per_batch=40, scenarios_per_env=3, epochs=1, validation_scenarios=1)
+    secrets = {name: os.environ.get(name) for name in (auth.SECRET_ENV, auth.SECRET_FILE_ENV)}
     summary = ppo.train(cfg)
+    # the local servers' fresh secret went to them and to the workers only
+    assert {name: os.environ.get(name) for name in secrets} == secrets
     assert len([n for n in ray.nodes() if n["Alive"]]) == 2
     assert summary["iterations"] == 2 and summary["frames"] == 480  # each batch: 2 workers × 3 scenarios × 40 steps
     # after every update both workers held exactly the learner's (changed) weights

@@ -26,7 +26,6 @@ import time
 from dataclasses import dataclass
 from functools import partial
 
-from torchrl_atc.bridge import auth
 from torchrl_atc.cli.errors import exit_code
 from torchrl_atc.cli.options import option, parse
 from torchrl_atc.envs import ATCEnv
@@ -56,19 +55,16 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     """Collect with the settings of the command line ``argv``."""
     from torchrl.collectors import Collector
 
-    ray = ray_backend.ray_module()
+    ray = ray_backend.ray_module()  # a one-line error without the extra
 
     args = parse(Config, argv, __doc__, prog=prog)
-    procs = []
+    procs, secret = [], None
     if args.servers:
         urls = args.servers
     else:  # local servers share a fresh secret with the Ray workers (ray_backend)
-        urls, procs = ray_backend.start_local_servers(args.workers, args.source, args.first_port)
+        urls, procs, secret = ray_backend.start_local_servers(args.workers, args.source, args.first_port)
     try:
-        secret = auth.load_secret()
-        ray.init(address=args.ray_address, num_cpus=None if args.ray_address else len(urls),
-                 include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {auth.SECRET_ENV: secret} if secret else {}})
+        ray_backend.init_ray(args.ray_address, len(urls), secret)
         env_fns = [partial(make_env, url, args.source, args.split, seed) for seed, url in enumerate(urls)]
         collector = Collector(
             env_fns,

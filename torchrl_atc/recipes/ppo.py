@@ -154,16 +154,17 @@ def train(cfg: Config) -> dict:
     # (TorchRL copies it when the learner is elsewhere); new seeds after a resume
     frames_per_batch = cfg.scenarios_per_env * cfg.steps_per_batch * cfg.workers
     remaining = max(cfg.frames - frames_done, frames_per_batch)
-    urls, local_servers = cfg.servers, []
+    urls, local_servers, secret = cfg.servers, [], None
     if cfg.backend == "ray" and not urls:  # Ray actors connect to servers over tcp: start them here
-        urls, local_servers = ray_backend.start_local_servers(cfg.workers, cfg.source)
+        urls, local_servers, secret = ray_backend.start_local_servers(cfg.workers, cfg.source)
     worker_settings = ([replace(settings, backend="connect", url=url) for url in urls] if cfg.backend == "ray"
                        else [settings] * cfg.workers)
     env_fns = [partial(methods.make_env, s, method, "train", cfg.scenarios_per_env, cfg.seed + 1000 * (iteration + 1) + w,
                        norms, reward_scale=cfg.reward_scale) for w, s in enumerate(worker_settings)]
     on_cpu = dict(policy_device="cpu", env_device="cpu", storing_device="cpu")
     if cfg.backend == "ray":
-        collector = ray_backend.ray_collector(env_fns, models.policy, frames_per_batch, remaining, cfg.ray_address)
+        collector = ray_backend.ray_collector(env_fns, models.policy, frames_per_batch, remaining, cfg.ray_address,
+                                              secret)
     elif cfg.workers == 1:
         collector = Collector(env_fns[0], models.policy, frames_per_batch=frames_per_batch, total_frames=remaining,
                               **on_cpu)

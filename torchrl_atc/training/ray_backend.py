@@ -4,9 +4,11 @@ Each collector worker is a Ray actor (on any node of the cluster) holding one
 ``ATCEnv(backend="connect")`` whose simulator runs in a ``torchrl-atc sim serve`` process
 reached over tcp; the learner stays in the driver and pushes its policy weights to every
 worker after each update (``RayCollector.update_policy_weights_``: TorchRL's Ray weight sync
-scheme). Servers either run on the simulation hosts already (their addresses given), or are
-started here on loopback, one per worker, sharing a fresh secret. The secret reaches the
-workers through Ray's ``runtime_env``, whichever node they run on.
+scheme). Servers either run on the simulation hosts already (their addresses given, the
+secret exported as ``$TORCHRL_ATC_SECRET_FILE``/``$TORCHRL_ATC_SECRET``), or are started here
+on loopback, one per worker, with a fresh secret given to them and to no one else in this
+process. The secret reaches the workers through Ray's ``runtime_env``, whichever node they
+run on.
 
 Needs the optional extra: ``pip install -e '.[ray]'``.
 """
@@ -49,19 +51,21 @@ def free_ports(n: int) -> list[int]:
 
 
 def start_local_servers(n: int, source: str | None = None, first_port: int | None = None
-                        ) -> tuple[list[str], list[subprocess.Popen]]:
+                        ) -> tuple[list[str], list[subprocess.Popen], str]:
     """``n`` simulator servers on loopback tcp (ports from ``first_port``, default free ones),
-    each exiting with this process; a fresh shared secret in this process's environment when
-    none is set. A ``source`` that is a file is served from its folder."""
-    if auth.load_secret() is None:
-        os.environ[auth.SECRET_ENV] = auth.new_token()
+    each exiting with this process, and the fresh secret they share (only in their
+    environment: this process's stays as it was). A ``source`` that is a file is served from
+    its folder."""
+    secret = auth.new_token()
+    env = os.environ | {auth.SECRET_ENV: secret}
+    env.pop(auth.SECRET_FILE_ENV, None)  # the file would take precedence over the fresh secret
     ports = free_ports(n) if first_port is None else [first_port + i for i in range(n)]
     urls = [f"tcp://127.0.0.1:{port}" for port in ports]
     allow = [] if source is None or not Path(source).is_file() else ["--allow-dir", str(Path(source).resolve().parent)]
     procs = [subprocess.Popen([sys.executable, "-m", "torchrl_atc.bridge.server", "--listen", url, "--quiet",
-                               "--parent-pid", str(os.getpid()), *allow], stdin=subprocess.DEVNULL)
+                               "--parent-pid", str(os.getpid()), *allow], stdin=subprocess.DEVNULL, env=env)
              for url in urls]
-    return urls, procs
+    return urls, procs, secret
 
 
 def stop_local_servers(procs: list[subprocess.Popen]) -> None:
@@ -71,21 +75,29 @@ def stop_local_servers(procs: list[subprocess.Popen]) -> None:
         proc.wait(timeout=10)
 
 
-def ray_collector(env_fns: list, policy, frames_per_batch: int, total_frames: int, ray_address: str | None = None):
-    """A synchronous ``RayCollector``: every iteration stacks one batch of each worker
-    ([workers, ...]); ``frames_per_batch`` counts all workers together. ``ray_address``: an
-    existing cluster ("auto", or ``ray://host:10001``), else a local one."""
+def init_ray(ray_address: str | None, n_workers: int, secret: str | None = None):
+    """Join the cluster at ``ray_address`` ("auto", or ``ray://host:10001``), or start a local
+    one of ``n_workers`` CPUs; the workers get ``secret`` (the local servers') whatever secret
+    file their nodes export, or else this process's own (:func:`~torchrl_atc.bridge.auth.load_secret`)."""
     ray = ray_module()
+    if secret is not None:
+        env_vars = {auth.SECRET_ENV: secret, auth.SECRET_FILE_ENV: ""}
+    else:
+        secret = auth.load_secret()
+        env_vars = {auth.SECRET_ENV: secret} if secret else {}
+    if not ray.is_initialized():
+        ray.init(address=ray_address, num_cpus=None if ray_address else n_workers, include_dashboard=False,
+                 log_to_driver=False, runtime_env={"env_vars": env_vars})
+    return ray
+
+
+def ray_collector(env_fns: list, policy, frames_per_batch: int, total_frames: int, ray_address: str | None = None,
+                  secret: str | None = None):
+    """A synchronous ``RayCollector`` on :func:`init_ray`'s cluster: every iteration stacks
+    one batch of each worker ([workers, ...]); ``frames_per_batch`` counts all workers together."""
+    init_ray(ray_address, len(env_fns), secret)
     from torchrl.collectors.distributed import RayCollector
 
-    secret = auth.load_secret()
-    env_vars = {auth.SECRET_ENV: secret} if secret else {}
-    if not ray.is_initialized():
-        init = {"address": ray_address, "include_dashboard": False, "log_to_driver": False,
-                "runtime_env": {"env_vars": env_vars}}
-        if ray_address is None:
-            init["num_cpus"] = len(env_fns)
-        ray.init(**init)
     return RayCollector(env_fns, policy=policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
                         sync=True, remote_configs=REMOTE, num_collectors=len(env_fns),
                         collector_kwargs={"device": "cpu", "storing_device": "cpu"})
