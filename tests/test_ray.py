@@ -46,6 +46,9 @@ def test_ppo_trains_on_two_ray_nodes_with_the_workers_weights_synchronised(two_n
     assert summary["ray"]["weights_in_sync"] == [True, True]
     assert summary["aircraft_steps"] > 0 and len(summary["ray"]["servers"]) == 2
     assert checkpoint.load(RunDir(tmp_path, "ppo", "medium").checkpoint)["iteration"] == 2
+    # a second run in the same Ray session, with servers of another fresh secret, trains too
+    again = ppo.train(ppo.Config(**{**cfg.__dict__, "runs": str(tmp_path / "again"), "frames": 240}))
+    assert again["ray"]["weights_in_sync"] == [True]
 
 
 def test_a_ray_run_names_one_server_per_worker(synthetic_day, tmp_path):

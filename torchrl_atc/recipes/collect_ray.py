@@ -53,8 +53,6 @@ def make_env(url: str, source: str | None, split: str, seed: int) -> ATCEnv:
 
 def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     """Collect with the settings of the command line ``argv``."""
-    from torchrl.collectors import Collector
-
     ray = ray_backend.ray_module()  # a one-line error without the extra
 
     args = parse(Config, argv, __doc__, prog=prog)
@@ -64,15 +62,9 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     else:  # local servers share a fresh secret with the Ray workers (ray_backend)
         urls, procs, secret = ray_backend.start_local_servers(args.workers, args.source, args.first_port)
     try:
-        ray_backend.init_ray(args.ray_address, len(urls), secret)
         env_fns = [partial(make_env, url, args.source, args.split, seed) for seed, url in enumerate(urls)]
-        collector = Collector(
-            env_fns,
-            policy=None,  # random actions: the env's action spec
-            frames_per_batch=args.frames_per_batch,
-            total_frames=args.frames,
-            backend="ray",
-        )
+        collector = ray_backend.ray_collector(env_fns, None, args.frames_per_batch, args.frames, args.ray_address,
+                                              secret)  # random actions: the env's action spec
         start = time.perf_counter()
         steps = aircraft_steps = 0
         for batch in collector:

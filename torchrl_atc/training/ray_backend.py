@@ -75,32 +75,37 @@ def stop_local_servers(procs: list[subprocess.Popen]) -> None:
         proc.wait(timeout=10)
 
 
-def init_ray(ray_address: str | None, n_workers: int, secret: str | None = None):
+def init_ray(ray_address: str | None, n_workers: int):
     """Join the cluster at ``ray_address`` ("auto", or ``ray://host:10001``), or start a local
-    one of ``n_workers`` CPUs; the workers get ``secret`` (the local servers') whatever secret
-    file their nodes export, or else this process's own (:func:`~torchrl_atc.bridge.auth.load_secret`)."""
+    one of ``n_workers`` CPUs (unless this process is connected already)."""
     ray = ray_module()
-    if secret is not None:
-        env_vars = {auth.SECRET_ENV: secret, auth.SECRET_FILE_ENV: ""}
-    else:
-        secret = auth.load_secret()
-        env_vars = {auth.SECRET_ENV: secret} if secret else {}
     if not ray.is_initialized():
         ray.init(address=ray_address, num_cpus=None if ray_address else n_workers, include_dashboard=False,
-                 log_to_driver=False, runtime_env={"env_vars": env_vars})
+                 log_to_driver=False)
     return ray
+
+
+def worker_env(secret: str | None) -> dict:
+    """The environment variables of a collector actor: ``secret`` (the local servers') whatever
+    secret file its node exports, or else this process's own secret, if any."""
+    if secret is not None:
+        return {auth.SECRET_ENV: secret, auth.SECRET_FILE_ENV: ""}
+    secret = auth.load_secret()
+    return {auth.SECRET_ENV: secret} if secret else {}
 
 
 def ray_collector(env_fns: list, policy, frames_per_batch: int, total_frames: int, ray_address: str | None = None,
                   secret: str | None = None):
     """A synchronous ``RayCollector`` on :func:`init_ray`'s cluster: every iteration stacks
-    one batch of each worker ([workers, ...]); ``frames_per_batch`` counts all workers together."""
-    init_ray(ray_address, len(env_fns), secret)
+    one batch of each worker ([workers, ...]); ``frames_per_batch`` counts all workers
+    together. Each actor gets :func:`worker_env` in its own ``runtime_env``, so runs with
+    different secrets can share one Ray session. ``policy`` None: random actions."""
+    init_ray(ray_address, len(env_fns))
     from torchrl.collectors.distributed import RayCollector
 
     return RayCollector(env_fns, policy=policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
-                        sync=True, remote_configs=REMOTE, num_collectors=len(env_fns),
-                        collector_kwargs={"device": "cpu", "storing_device": "cpu"})
+                        sync=True, remote_configs=REMOTE | {"runtime_env": {"env_vars": worker_env(secret)}},
+                        num_collectors=len(env_fns), collector_kwargs={"device": "cpu", "storing_device": "cpu"})
 
 
 def weights_in_sync(collector, policy) -> bool:
