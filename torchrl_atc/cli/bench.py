@@ -162,11 +162,13 @@ def _env(args) -> int:
 def _train_run(source: str, frames: int, **settings) -> tuple[dict, int]:
     """A short run of the PPO recipe: (its summary, its epochs)."""
     import contextlib
+    import logging
     import sys
     import tempfile
 
     from torchrl_atc.recipes import ppo
 
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its INFO lines go to stdout: the JSON's
     with tempfile.TemporaryDirectory() as runs, contextlib.redirect_stdout(sys.stderr):  # stdout: the JSON only
         cfg = ppo.Config(source=source, frames=frames, steps_per_batch=40, scenarios_per_env=4, epochs=4,
                          validation_scenarios=1, runs=runs, **settings)

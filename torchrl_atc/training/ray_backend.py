@@ -77,11 +77,12 @@ def stop_local_servers(procs: list[subprocess.Popen]) -> None:
 
 def init_ray(ray_address: str | None, n_workers: int):
     """Join the cluster at ``ray_address`` ("auto", or ``ray://host:10001``), or start a local
-    one of ``n_workers`` CPUs (unless this process is connected already)."""
+    one with a CPU for each of ``n_workers`` and at least this machine's cores (a later run of
+    this process with more workers reuses it); nothing when this process is connected already."""
     ray = ray_module()
     if not ray.is_initialized():
-        ray.init(address=ray_address, num_cpus=None if ray_address else n_workers, include_dashboard=False,
-                 log_to_driver=False)
+        ray.init(address=ray_address, num_cpus=None if ray_address else max(n_workers, os.cpu_count() or 1),
+                 include_dashboard=False, log_to_driver=False)
     return ray
 
 
