@@ -39,6 +39,8 @@ class Trajectory:
         t0_s: [N] the step's start on each aircraft's scenario clock.
         sample_seg, sample_dist_m: [N, S+1] segment and route distance at each sample
             (extrapolated before entry / after exit).
+        sample_frac: [N, S+1] how far along its segment each sample lies (unclipped: the
+            positions on the sphere extrapolate along the segment's great circle).
         altitude_m: [N, S+1].
         start_s, end_s: [N] the part of the step during which the aircraft is airborne.
         dist_m: [N] route distance at the end of the step (clipped to the route length).
@@ -60,6 +62,7 @@ class Trajectory:
     seg: np.ndarray
     left: np.ndarray
     mean_speed_mps: np.ndarray
+    sample_frac: np.ndarray
     max_speed_mps: float
 
     def __len__(self) -> int:
@@ -73,16 +76,17 @@ class Trajectory:
 
     def unit_at(self, sample: int) -> np.ndarray:
         """[N, 3] positions (unit vectors) of everyone at one sample."""
-        return self.routes.unit_at(self.sample_seg[:, sample], self.sample_dist_m[:, sample])
+        return self.routes.along(self.sample_seg[:, sample], self.sample_frac[:, sample])
 
     def sample_units(self, rows: np.ndarray) -> np.ndarray:
         """[M, S+1, 3] positions at every sample of the aircraft ``rows``."""
-        seg, dist = self.sample_seg[rows], self.sample_dist_m[rows]
-        return self.routes.unit_at(seg.ravel(), dist.ravel()).reshape(*seg.shape, 3)
+        seg, frac = self.sample_seg[rows], self.sample_frac[rows]
+        return self.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3)
 
 
 _PER_AIRCRAFT = (
     "t0_s", "sample_seg", "sample_dist_m", "altitude_m", "start_s", "end_s", "dist_m", "seg", "left", "mean_speed_mps",
+    "sample_frac",
 )
 
 
@@ -134,7 +138,13 @@ def fly(
             break
         window *= 2
     n_valid = np.minimum(last_seg - seg + 1, window)  # valid window segments (seg <= last_seg)
-    done = (reach[:, :, None] <= elapsed[:, None, :]).sum(axis=1)  # [N, S+1] segments completed
+    # [N, S+1] segments completed: how many window ends each sample has reached. ``reach`` grows
+    # along each row (only its first term can be negative), so the window ends any sample reaches
+    # are a prefix of the columns: count over that prefix, one column at a time (a [N, W, S+1]
+    # comparison summed over W costs twice as much)
+    done = np.zeros(elapsed.shape, dtype=np.int64)
+    for k in range(int(np.count_nonzero((reach <= elapsed[:, -1:]).any(axis=0)))):
+        done += reach[:, k, None] <= elapsed
     exited = done >= n_valid[:, None]
     w = np.minimum(done, n_valid[:, None] - 1)  # window segment each sample lies on
     # time and distance at the start of that segment (its end, for samples after the exit)
@@ -145,7 +155,8 @@ def fly(
     base = np.where(exited, routes.cum_dist_m[seg_j + 1], np.where(w > 0, routes.cum_dist_m[seg_j], dist_m[:, None]))
     d_j = base + v.ravel()[at] * (elapsed - reach_prev)
 
-    frac = np.minimum(np.maximum(routes.fraction(seg_j, d_j), 0.0), 1.0)
+    along = routes.fraction(seg_j, d_j)  # what Routes.unit_at computes, kept for the positions
+    frac = np.minimum(np.maximum(along, 0.0), 1.0)
     alt_j = routes.altitude_m[seg_j]
     alt = alt_j + frac * (routes.altitude_m[seg_j + 1] - alt_j)
     exit_s = start + reach[np.arange(n), n_valid - 1]
@@ -167,6 +178,7 @@ def fly(
         seg=seg_j[:, -1],
         left=left,
         mean_speed_mps=mean_speed,
+        sample_frac=along,
         max_speed_mps=float(np.max(v, initial=0.0)),  # beyond the route's end, v repeats its last segment's
     )
     return traj, int(np.max(w[:, -1], initial=0)) + 2

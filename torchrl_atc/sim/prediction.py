@@ -115,8 +115,9 @@ def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):
     """[M] the smallest horizontal distance of pairs over their sampled trajectories, at
     instants when both are airborne (and closer than ``vertical_m`` vertically, if given),
     and [M] when it happens (inf where never)."""
-    r0 = (unit_b[:, :-1] - unit_a[:, :-1]) * EARTH_RADIUS_M  # [M, S, 3]
-    dr = (unit_b[:, 1:] - unit_a[:, 1:]) * EARTH_RADIUS_M - r0
+    r = (unit_b - unit_a) * EARTH_RADIUS_M  # [M, S+1, 3]
+    r0 = r[:, :-1]
+    dr = r[:, 1:] - r0
     tau = np.clip(-np.einsum("msk,msk->ms", r0, dr) / np.maximum(np.einsum("msk,msk->ms", dr, dr), 1e-9), 0.0, 1.0)
     dist = norm(r0 + dr * tau[..., None])
     at = t[:, :-1] + tau * (t[:, 1:] - t[:, :-1])

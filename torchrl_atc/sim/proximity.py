@@ -96,8 +96,9 @@ def separation_lost(
     """
     if len(unit_a) == 0:
         return np.zeros(0, dtype=bool)
-    r0 = (unit_b[:, :-1] - unit_a[:, :-1]) * EARTH_RADIUS_M  # [M, S, 3]
-    dr = (unit_b[:, 1:] - unit_a[:, 1:]) * EARTH_RADIUS_M - r0
+    r = (unit_b - unit_a) * EARTH_RADIUS_M  # [M, S+1, 3]
+    r0 = r[:, :-1]
+    dr = r[:, 1:] - r0
     qa = np.einsum("msk,msk->ms", dr, dr)
     qb = 2.0 * np.einsum("msk,msk->ms", r0, dr)
     qc = np.einsum("msk,msk->ms", r0, r0) - separation_m**2

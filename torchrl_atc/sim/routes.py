@@ -53,6 +53,7 @@ class Routes:
         self.seg_len_m = self.seg_angle * EARTH_RADIUS_M
         self._tiny = self.seg_angle < 1e-12
         self._sin_angle = np.where(self._tiny, 1.0, np.sin(self.seg_angle))
+        self._unit_next = np.concatenate((self.unit[1:], self.unit[-1:]))  # row p: point p + 1's unit vector
         dur = np.zeros(n_p)
         dur[i] = self.time_s[i + 1] - self.time_s[i]
         if np.any(dur[i] <= 0):
@@ -103,22 +104,23 @@ class Routes:
         """
         frac = self.fraction(seg, dist_m)
         f = np.minimum(np.maximum(frac, 0.0), 1.0)
-        return self._along(seg, frac), (1.0 - f) * self.altitude_m[seg] + f * self.altitude_m[seg + 1]
+        return self.along(seg, frac), (1.0 - f) * self.altitude_m[seg] + f * self.altitude_m[seg + 1]
 
     def unit_at(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
         """The unit vectors of :meth:`position` alone."""
-        return self._along(seg, self.fraction(seg, dist_m))
+        return self.along(seg, self.fraction(seg, dist_m))
 
-    def _along(self, seg: np.ndarray, frac: np.ndarray) -> np.ndarray:
+    def along(self, seg: np.ndarray, frac: np.ndarray) -> np.ndarray:
         """Unit vectors [N, 3] a fraction ``frac`` along segment ``seg``'s great circle."""
-        a, b = self.unit.take(seg, axis=0), self.unit.take(seg + 1, axis=0)
-        omega = self.seg_angle[seg]
+        a, b = self.unit.take(seg, axis=0), self._unit_next.take(seg, axis=0)
+        omega = self.seg_angle.take(seg)
         # sin(xω)/sin(ω) tends to x for a (near) zero-length segment
-        tiny, s = self._tiny[seg], self._sin_angle[seg]
+        tiny, s = self._tiny.take(seg), self._sin_angle.take(seg)
         rest = 1.0 - frac
-        wa = np.where(tiny, rest, np.sin(rest * omega) / s)[:, None]
-        wb = np.where(tiny, frac, np.sin(frac * omega) / s)[:, None]
-        u = wa * a + wb * b
+        wa, wb = np.sin(rest * omega) / s, np.sin(frac * omega) / s
+        if tiny.any():
+            wa, wb = np.where(tiny, rest, wa), np.where(tiny, frac, wb)
+        u = wa[:, None] * a + wb[:, None] * b
         u /= np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
         return u
 
