@@ -226,6 +226,32 @@ def test_geohash_grids_count_neighbouring_cells():
     assert g[4].sum() == 0
 
 
+def test_geohash_dense_and_sorted_counts_agree():
+    """The dense box of cells (aircraft away from the poles and the antimeridian) and the
+    sorted keys (anywhere) count the same: regional traffic, the whole globe, the poles and
+    both sides of the antimeridian, several scenarios."""
+    from torchrl_atc.sim.geohash import _OFFSETS, _sorted_counts, grid_counts
+
+    rng = np.random.default_rng(3)
+    regions = [((40, 55), (-5, 15)), ((-90, 90), (-180, 180)), ((85, 90), (170, 180)), ((-1, 1), (-180, -178)),
+               ((-90, -88), (-10, 10))]
+    for lat_range, lon_range in regions:
+        for n in (1, 2, 40, 300):
+            lat, lon = rng.uniform(*lat_range, n), rng.uniform(*lon_range, n)
+            lat[: n // 4] = np.round(lat[: n // 4], 1)  # some on cell edges
+            sc = np.sort(rng.integers(0, 3, n))
+            for precisions in ((3, 4), (1, 6)):
+                got = grid_counts(lat, lon, sc, precisions)
+                for level, p in enumerate(precisions):
+                    n_lat, n_lon = 2 ** (5 * p // 2), 2 ** (5 * p - 5 * p // 2)
+                    row = np.floor((lat + 90.0) * (n_lat / 180.0)).astype(np.int64)
+                    col = np.floor((lon + 180.0) * (n_lon / 360.0)).astype(np.int64)
+                    want = _sorted_counts(row, col, sc, n_lat, n_lon)
+                    want[:, 4] -= 1
+                    assert (got[:, level].reshape(n, 9) == want).all(), (lat_range, n, p)
+    assert len(_OFFSETS) == 9 and grid_counts(np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64), (3, 4)).shape == (0, 2, 3, 3)
+
+
 def test_horizon_cap_truncates_and_keeps_aircraft():
     sim = Simulator(plans([eastbound(0.0, 0.0, 3000.0, V, 0.0)]), SimConfig(max_steps=3))
     res = run(sim, np.zeros((1, 1)))

@@ -71,14 +71,14 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
                              np.maximum(own - cfg.speed_step_mps, -band)))
     traj, window = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
                        sim._t0(ids), horizon_s, substeps, window)
-    units = traj.sample_units(slice(None))  # [n + 2 n_a, S+1, 3]
 
     # pairs that may pass within the cap: near each other at some step boundary, give or take
     # how far anyone flies in half a step (the fastest of all three trajectories: a bound is
     # all this needs, and a pair farther apart passes farther than the cap). The boundaries
     # are told apart as scenarios are, so one tree finds the pairs of every boundary.
     reach = MISS_CAP_M + traj.max_speed_mps * cfg.step_s + cfg.speed_step_mps * horizon_s
-    boundaries = units[:n, ::samples_per_step]  # [n, H+1, 3]
+    seg, frac = traj.sample_seg[:n, ::samples_per_step], traj.sample_frac[:n, ::samples_per_step]
+    boundaries = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3)  # [n, H+1, 3]
     layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + sim.scenario_of[present]
     p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
     key = np.sort(p % n * n + q % n)
@@ -100,8 +100,11 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     a, b = np.concatenate((i, n + i, n + n_a + i)), np.concatenate((j, j, j))
     t = traj.t0_s[b, None] + horizon_s / substeps * np.arange(substeps + 1)  # [3m, S+1]
     vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
-    miss, when = _closest(units[a], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
-                          units[b], traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t, vertical)
+    # every sample's position, of the rows some pair needs only
+    rows, at_row = np.unique(np.concatenate((a, b)), return_inverse=True)
+    units = traj.sample_units(rows)  # [R, S+1, 3]
+    miss, when = _closest(units[at_row[:3 * m]], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
+                          units[at_row[3 * m:]], traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t, vertical)
     best = np.full(3 * n_a, MISS_CAP_M)
     np.minimum.at(best, np.repeat(np.arange(3) * n_a, m) + np.concatenate((i, i, i)), np.minimum(miss, MISS_CAP_M))
     best = best.reshape(3, n_a)
