@@ -160,3 +160,20 @@ def test_an_aircraft_flies_the_same_whatever_else_is_flown_with_it(elsa):
             for name in _PER_AIRCRAFT:
                 assert np.array_equal(getattr(alone, name), getattr(together[1], name)[k:k + 1]), (sim.steps, name)
         r = sim.step(np.full(len(ids), KEEP))
+
+
+@pytest.mark.parametrize("direct_max", [0, 1 << 40])
+def test_prediction_pairs_from_the_tree_or_all_distances_reproduce_the_reference(monkeypatch, direct_max):
+    # the prediction's candidate pairs come from all agent-aircraft distances for small days
+    # and from a tree for large ones: either way, every recorded digest is reproduced
+    from sim_reference import REFERENCE, fly
+
+    from torchrl_atc.sim import prediction
+
+    monkeypatch.setattr(prediction, "_DIRECT_PAIRS_MAX", direct_max)
+    reference = np.load(REFERENCE)
+    for run in ("alone_default", "batch4"):
+        got = fly(run)
+        prefix = f"{run}.field."
+        assert {name: h.hexdigest() for name, h in got.fields.items()} == {
+            k[len(prefix):]: str(reference[k]) for k in reference.files if k.startswith(prefix)}

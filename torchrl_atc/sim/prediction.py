@@ -19,7 +19,7 @@ import numpy as np
 
 from torchrl_atc.geodesy import EARTH_RADIUS_M
 from torchrl_atc.sim.kinematics import fly
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, norm
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, norm
 
 MISS_CAP_M = 50_000.0
 """Choice: a predicted miss of more than 50 km (five separation minima) is reported as 50 km:
@@ -79,11 +79,15 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     reach = MISS_CAP_M + traj.max_speed_mps * cfg.step_s + cfg.speed_step_mps * horizon_s
     seg, frac = traj.sample_seg[:n, ::samples_per_step], traj.sample_frac[:n, ::samples_per_step]
     boundaries = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3)  # [n, H+1, 3]
-    layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + sim.scenario_of[present]
-    p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
-    key = np.sort(p % n * n + q % n)
-    key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
-    i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
+    scenario = sim.scenario_of[present]
+    if n_a * n * boundaries.shape[1] <= _DIRECT_PAIRS_MAX:
+        i, j = _near_pairs(boundaries, scenario, n_a, chord_m(reach))
+    else:
+        layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + scenario
+        p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
+        key = np.sort(p % n * n + q % n)
+        key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
+        i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
     if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
         lim = cfg.vertical_separation_m - VERTICAL_EPS_M
         dh = traj.altitude_m[j] - traj.altitude_m[i]
@@ -112,6 +116,29 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     hit = (miss[:m] <= best[0, i]) & (miss[:m] < MISS_CAP_M)  # the pair that sets each agent's closest pass
     at[i[hit]] = (when[:m] - t[:m, 0])[hit]
     return Prediction(best[0], at, best[1], best[2]), window
+
+
+_DIRECT_PAIRS_MAX = 1 << 17
+"""Up to this many (agent, aircraft, boundary) distances, the candidate pairs come from all
+of them at once rather than from a tree (a tree costs more than the distances for the few
+dozen aircraft of a regional day)."""
+
+
+def _near_pairs(boundaries: np.ndarray, scenario: np.ndarray, n_a: int, chord: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (i, j), i < j, i < ``n_a``, of the same scenario at most ``chord`` metres
+    apart (straight line) at some boundary, and maybe a few up to a metre farther: what the
+    tree finds, in the same (key) order, and a superset only by pairs that pass farther
+    than the cap, which change no prediction. ``boundaries`` [n, H+1, 3] unit vectors."""
+    n = len(boundaries)
+    d2 = 0.0
+    for k in range(3):
+        x = boundaries[:, :, k] * EARTH_RADIUS_M  # [n, H+1]
+        d = x[:n_a, None, :] - x[None, :, :]  # [n_a, n, H+1]
+        d2 = d2 + d * d
+    near = d2.min(axis=2) <= (chord + 1.0) ** 2  # rounding is far below a metre
+    near &= (scenario[:n_a, None] == scenario[None, :]) & (np.arange(n)[None, :] > np.arange(n_a)[:, None])
+    i, j = np.nonzero(near)
+    return i.astype(np.int64), j.astype(np.int64)
 
 
 def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):
