@@ -118,26 +118,26 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     return Prediction(best[0], at, best[1], best[2]), window
 
 
-_DIRECT_PAIRS_MAX = 1 << 17
-"""Up to this many (agent, aircraft, boundary) distances, the candidate pairs come from all
-of them at once rather than from a tree (a tree costs more than the distances for the few
-dozen aircraft of a regional day)."""
+_DIRECT_PAIRS_MAX = 1 << 19
+"""Up to this many (boundary, agent, aircraft) products, the candidate pairs come from all
+of them at once rather than from a tree (four times cheaper for the few dozen aircraft of a
+regional day; the tree wins for the thousands of a batch over Europe)."""
 
 
 def _near_pairs(boundaries: np.ndarray, scenario: np.ndarray, n_a: int, chord: float) -> tuple[np.ndarray, np.ndarray]:
     """The pairs (i, j), i < j, i < ``n_a``, of the same scenario at most ``chord`` metres
     apart (straight line) at some boundary, and maybe a few up to a metre farther: what the
-    tree finds, in the same (key) order, and a superset only by pairs that pass farther
-    than the cap, which change no prediction. ``boundaries`` [n, H+1, 3] unit vectors."""
+    tree finds, in the same (key) order, and a superset only by pairs that pass farther than
+    the cap, which change no prediction. ``boundaries`` [n, H+1, 3] unit vectors.
+
+    From cosines, one matrix product per boundary: a chord c between unit vectors is
+    ``cos = 1 - c²/(2R²)``; the metre of slack is ~3e-9 in cosine, far above its rounding."""
     n = len(boundaries)
-    d2 = 0.0
-    for k in range(3):
-        x = boundaries[:, :, k] * EARTH_RADIUS_M  # [n, H+1]
-        d = x[:n_a, None, :] - x[None, :, :]  # [n_a, n, H+1]
-        d2 = d2 + d * d
-    near = d2.min(axis=2) <= (chord + 1.0) ** 2  # rounding is far below a metre
+    by_boundary = boundaries.transpose(1, 0, 2)  # [H+1, n, 3]
+    cos = np.matmul(by_boundary[:, :n_a], by_boundary.transpose(0, 2, 1)).max(axis=0)  # [n_a, n], closest boundary
+    near = cos >= 1.0 - (chord + 1.0) ** 2 / (2.0 * EARTH_RADIUS_M**2)
     near &= (scenario[:n_a, None] == scenario[None, :]) & (np.arange(n)[None, :] > np.arange(n_a)[:, None])
-    i, j = np.nonzero(near)
+    i, j = np.nonzero(near)  # row by row: ascending i·n + j, the tree's key order
     return i.astype(np.int64), j.astype(np.int64)
 
 
