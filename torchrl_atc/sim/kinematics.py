@@ -48,6 +48,7 @@ class Trajectory:
         left: [N] the aircraft reached its last point during the step.
         mean_speed_mps: [N] distance flown over time airborne during the step (the
             current speed for an aircraft airborne for no time at all).
+            These four are None for a trajectory flown without its summary (:func:`fly`).
         max_speed_mps: the fastest any of them flies during the step.
     """
 
@@ -58,15 +59,15 @@ class Trajectory:
     altitude_m: np.ndarray
     start_s: np.ndarray
     end_s: np.ndarray
-    dist_m: np.ndarray
-    seg: np.ndarray
-    left: np.ndarray
-    mean_speed_mps: np.ndarray
+    dist_m: np.ndarray | None
+    seg: np.ndarray | None
+    left: np.ndarray | None
+    mean_speed_mps: np.ndarray | None
     sample_frac: np.ndarray
     max_speed_mps: float
 
     def __len__(self) -> int:
-        return len(self.dist_m)
+        return len(self.t0_s)
 
     def head(self, n: int) -> "Trajectory":
         """The first ``n`` aircraft."""
@@ -106,6 +107,7 @@ def fly(
     step_s: float,
     substeps: int,
     window: int = 4,
+    summary: bool = True,
 ) -> tuple[Trajectory, int]:
     """Fly N aircraft from their times ``t0_s`` [N] for one step; returns the trajectory
     and the window used.
@@ -114,6 +116,8 @@ def fly(
     segment for an aircraft that enters during the step, at ``entry_s``). Each scenario
     has its own clock, hence one ``t0_s`` per aircraft. ``window`` is a starting guess of
     how many segments a step can span; the returned value is a good guess for the next call.
+    ``summary`` False leaves out the step's end state (``dist_m``, ``seg``, ``left``,
+    ``mean_speed_mps`` are None): what a prediction, which only samples, does without.
     """
     n = len(flight)
     start = np.maximum(entry_s, t0_s)
@@ -121,7 +125,7 @@ def fly(
     elapsed = t_samples - start[:, None]  # [N, S+1], < 0 before entry
     t1 = t0_s + step_s
     last_seg = routes.last_point[flight] - 1
-    remaining_first = routes.cum_dist_m[seg + 1] - dist_m
+    remaining_first = routes.next_cum_dist_m.take(seg) - dist_m
     while True:
         idx = seg[:, None] + np.arange(window)[None, :]  # [N, W]
         valid = idx <= last_seg[:, None]
@@ -152,20 +156,23 @@ def fly(
     reach_before = np.concatenate((np.zeros((n, 1)), reach), axis=1).ravel()  # time to each window start
     reach_prev = reach_before[at + np.arange(n)[:, None] + exited]  # its start (its end once exited)
     seg_j = idx_c.ravel()[at]
-    base = np.where(exited, routes.cum_dist_m[seg_j + 1], np.where(w > 0, routes.cum_dist_m[seg_j], dist_m[:, None]))
+    base = np.where(exited, routes.next_cum_dist_m.take(seg_j), np.where(w > 0, routes.cum_dist_m.take(seg_j), dist_m[:, None]))
     d_j = base + v.ravel()[at] * (elapsed - reach_prev)
 
     along = routes.fraction(seg_j, d_j)  # what Routes.unit_at computes, kept for the positions
     frac = np.minimum(np.maximum(along, 0.0), 1.0)
-    alt_j = routes.altitude_m[seg_j]
-    alt = alt_j + frac * (routes.altitude_m[seg_j + 1] - alt_j)
+    alt_j = routes.altitude_m.take(seg_j)
+    alt = alt_j + frac * (routes.next_altitude_m.take(seg_j) - alt_j)
     exit_s = start + reach[np.arange(n), n_valid - 1]
-    left = exit_s <= t1 + 1e-6  # whole-second schedules end on grid instants; ignore rounding
     end = np.minimum(exit_s, t1)
-    dist_end = np.minimum(d_j[:, -1], routes.total_dist_m[flight])
-    airborne = end - start
-    current = speed_mps(routes, seg, offset_mps)
-    mean_speed = np.where(airborne > 0, (dist_end - dist_m) / np.where(airborne > 0, airborne, 1.0), current)
+    left = dist_end = mean_speed = seg_end = None
+    if summary:
+        left = exit_s <= t1 + 1e-6  # whole-second schedules end on grid instants; ignore rounding
+        dist_end = np.minimum(d_j[:, -1], routes.total_dist_m[flight])
+        airborne = end - start
+        current = speed_mps(routes, seg, offset_mps)
+        mean_speed = np.where(airborne > 0, (dist_end - dist_m) / np.where(airborne > 0, airborne, 1.0), current)
+        seg_end = seg_j[:, -1]
     traj = Trajectory(
         routes=routes,
         t0_s=t0_s,
@@ -175,7 +182,7 @@ def fly(
         start_s=start,
         end_s=end,
         dist_m=dist_end,
-        seg=seg_j[:, -1],
+        seg=seg_end,
         left=left,
         mean_speed_mps=mean_speed,
         sample_frac=along,

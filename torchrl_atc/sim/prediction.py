@@ -70,7 +70,7 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     offset = np.concatenate((sim.offset_mps[present], np.minimum(own + cfg.speed_step_mps, band),
                              np.maximum(own - cfg.speed_step_mps, -band)))
     traj, window = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
-                       sim._t0(ids), horizon_s, substeps, window)
+                       sim._t0(ids), horizon_s, substeps, window, summary=False)
 
     # pairs that may pass within the cap: near each other at some step boundary, give or take
     # how far anyone flies in half a step (the fastest of all three trajectories: a bound is

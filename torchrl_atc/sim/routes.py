@@ -53,7 +53,6 @@ class Routes:
         self.seg_len_m = self.seg_angle * EARTH_RADIUS_M
         self._tiny = self.seg_angle < 1e-12
         self._sin_angle = np.where(self._tiny, 1.0, np.sin(self.seg_angle))
-        self._unit_next = np.concatenate((self.unit[1:], self.unit[-1:]))  # row p: point p + 1's unit vector
         dur = np.zeros(n_p)
         dur[i] = self.time_s[i + 1] - self.time_s[i]
         if np.any(dur[i] <= 0):
@@ -81,6 +80,16 @@ class Routes:
         self._time_keys = self.flight_of_point * _TIME_STRIDE + (self.time_s - self._t0)
         if n_f and (self.total_dist_m.max() >= _DIST_STRIDE or (self.sched_last_s.max() - self._t0) >= _TIME_STRIDE):
             raise ValueError("a route is longer than the lookup stride allows")
+
+        # lookup tables of the hot paths (one gather instead of an index shift and a select)
+        def after(x):  # row p: point p + 1's value (the last row repeats itself)
+            return np.concatenate((x[1:], x[-1:]))
+
+        self.next_cum_dist_m = after(self.cum_dist_m)  # [P] the route distance at the end of segment p
+        self.next_altitude_m = after(self.altitude_m)  # [P] the altitude at the end of segment p
+        self._ends = np.concatenate((self.unit, after(self.unit)), axis=1)  # [P, 6] segment p's two end points
+        self._has_len = self.seg_len_m > 0
+        self._safe_len = np.where(self._has_len, self.seg_len_m, 1.0)
 
     @property
     def n_flights(self) -> int:
@@ -112,7 +121,8 @@ class Routes:
 
     def along(self, seg: np.ndarray, frac: np.ndarray) -> np.ndarray:
         """Unit vectors [N, 3] a fraction ``frac`` along segment ``seg``'s great circle."""
-        a, b = self.unit.take(seg, axis=0), self._unit_next.take(seg, axis=0)
+        ends = self._ends.take(seg, axis=0)
+        a, b = ends[:, :3], ends[:, 3:]
         omega = self.seg_angle.take(seg)
         # sin(xω)/sin(ω) tends to x for a (near) zero-length segment
         tiny, s = self._tiny.take(seg), self._sin_angle.take(seg)
@@ -126,8 +136,7 @@ class Routes:
 
     def fraction(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
         """How far along segment ``seg`` distance ``dist_m`` lies (0 on a zero-length one)."""
-        length = self.seg_len_m[seg]
-        return np.where(length > 0, (dist_m - self.cum_dist_m[seg]) / np.where(length > 0, length, 1.0), 0.0)
+        return np.where(self._has_len.take(seg), (dist_m - self.cum_dist_m.take(seg)) / self._safe_len.take(seg), 0.0)
 
     def direction(self, unit: np.ndarray, seg: np.ndarray) -> np.ndarray:
         """Unit tangent vectors [N, 3] at positions ``unit`` towards the end of segment ``seg``."""
