@@ -105,10 +105,13 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     t = traj.t0_s[b, None] + horizon_s / substeps * np.arange(substeps + 1)  # [3m, S+1]
     vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
     # every sample's position, of the rows some pair needs only
-    rows, at_row = np.unique(np.concatenate((a, b)), return_inverse=True)
-    units = traj.sample_units(rows)  # [R, S+1, 3]
-    miss, when = _closest(units[at_row[:3 * m]], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
-                          units[at_row[3 * m:]], traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t, vertical)
+    need = np.zeros(len(traj), dtype=bool)
+    need[a] = True
+    need[j] = True
+    units = traj.sample_units(np.flatnonzero(need))  # [R, S+1, 3]
+    slot = np.cumsum(need) - 1  # each needed row's place in units
+    miss, when = _closest(units[slot[a]], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
+                          units[slot[b]], traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t, vertical)
     best = np.full(3 * n_a, MISS_CAP_M)
     np.minimum.at(best, np.repeat(np.arange(3) * n_a, m) + np.concatenate((i, i, i)), np.minimum(miss, MISS_CAP_M))
     best = best.reshape(3, n_a)
