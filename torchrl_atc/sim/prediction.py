@@ -19,7 +19,8 @@ import numpy as np
 
 from torchrl_atc.geodesy import EARTH_RADIUS_M
 from torchrl_atc.sim.kinematics import fly
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, norm
+from torchrl_atc.sim import proximity
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, norm
 
 MISS_CAP_M = 50_000.0
 """Choice: a predicted miss of more than 50 km (five separation minima) is reported as 50 km:
@@ -80,8 +81,8 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     seg, frac = traj.sample_seg[:n, ::samples_per_step], traj.sample_frac[:n, ::samples_per_step]
     boundaries = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3)  # [n, H+1, 3]
     scenario = sim.scenario_of[present]
-    if n_a * n * boundaries.shape[1] <= _DIRECT_PAIRS_MAX:
-        i, j = _near_pairs(boundaries, scenario, n_a, chord_m(reach))
+    if n_a * n * boundaries.shape[1] <= proximity.DIRECT_PAIRS_MAX:
+        i, j = proximity.pairs_within(boundaries.transpose(1, 0, 2), scenario, n_a, reach)
     else:
         layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + scenario
         p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
@@ -119,29 +120,6 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     hit = (miss[:m] <= best[0, i]) & (miss[:m] < MISS_CAP_M)  # the pair that sets each agent's closest pass
     at[i[hit]] = (when[:m] - t[:m, 0])[hit]
     return Prediction(best[0], at, best[1], best[2]), window
-
-
-_DIRECT_PAIRS_MAX = 1 << 19
-"""Up to this many (boundary, agent, aircraft) products, the candidate pairs come from all
-of them at once rather than from a tree (four times cheaper for the few dozen aircraft of a
-regional day; the tree wins for the thousands of a batch over Europe)."""
-
-
-def _near_pairs(boundaries: np.ndarray, scenario: np.ndarray, n_a: int, chord: float) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs (i, j), i < j, i < ``n_a``, of the same scenario at most ``chord`` metres
-    apart (straight line) at some boundary, and maybe a few up to a metre farther: what the
-    tree finds, in the same (key) order, and a superset only by pairs that pass farther than
-    the cap, which change no prediction. ``boundaries`` [n, H+1, 3] unit vectors.
-
-    From cosines, one matrix product per boundary: a chord c between unit vectors is
-    ``cos = 1 - c²/(2R²)``; the metre of slack is ~3e-9 in cosine, far above its rounding."""
-    n = len(boundaries)
-    by_boundary = boundaries.transpose(1, 0, 2)  # [H+1, n, 3]
-    cos = np.matmul(by_boundary[:, :n_a], by_boundary.transpose(0, 2, 1)).max(axis=0)  # [n_a, n], closest boundary
-    near = cos >= 1.0 - (chord + 1.0) ** 2 / (2.0 * EARTH_RADIUS_M**2)
-    near &= (scenario[:n_a, None] == scenario[None, :]) & (np.arange(n)[None, :] > np.arange(n_a)[:, None])
-    i, j = np.nonzero(near)  # row by row: ascending i·n + j, the tree's key order
-    return i.astype(np.int64), j.astype(np.int64)
 
 
 def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):
