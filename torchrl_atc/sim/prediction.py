@@ -92,7 +92,7 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
         lim = cfg.vertical_separation_m - VERTICAL_EPS_M
         dh = traj.altitude_m[j] - traj.altitude_m[i]
-        near = ~((dh.min(axis=1) >= lim) | (dh.max(axis=1) <= -lim))
+        near = ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
         i, j = i[near], j[near]
     i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
     mine = i < n_a

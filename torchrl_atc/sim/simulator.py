@@ -399,7 +399,7 @@ class Simulator:
             # minimum at every sample is separated throughout, whatever the horizontal
             dh = tb.altitude_m[j] - ta.altitude_m[i]
             lim = vertical - VERTICAL_EPS_M
-            maybe = np.flatnonzero(~((dh.min(axis=1) >= lim) | (dh.max(axis=1) <= -lim)))
+            maybe = np.flatnonzero(~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1)))
             i, j = i[maybe], j[maybe]
         else:
             maybe = slice(None)
