@@ -164,9 +164,8 @@ def test_an_aircraft_flies_the_same_whatever_else_is_flown_with_it(elsa):
 
 @pytest.mark.parametrize("direct_max", [0, 1 << 40])
 def test_candidate_pairs_from_the_tree_or_all_cosines_reproduce_the_reference(monkeypatch, direct_max):
-    # the candidate pairs of the prediction and of the conflict test come from all pairwise
-    # cosines for small days and from a tree for large ones: either way, every recorded
-    # digest is reproduced
+    # the prediction's candidate pairs come from all pairwise cosines for small days and
+    # from a tree for large ones: either way, every recorded digest is reproduced
     from sim_reference import REFERENCE, fly
 
     from torchrl_atc.sim import proximity

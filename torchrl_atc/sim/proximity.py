@@ -75,10 +75,12 @@ class ScenarioTree:
         return np.where(missing, -1, idx).astype(np.int64), np.where(missing, np.inf, arc_m(dist))
 
 
-DIRECT_PAIRS_MAX = 1 << 19
-"""Up to this many (layer, first aircraft, aircraft) products, :func:`pairs_within` serves
-instead of a tree (four times cheaper for the few dozen aircraft of a regional day; the tree
-wins for the thousands of a batch over Europe)."""
+DIRECT_PAIRS_MAX = 1 << 18
+"""Up to this many (layer, first aircraft, aircraft) products, the prediction's candidate
+pairs come from :func:`pairs_within` instead of a tree (measured on this machine: 2-4x
+cheaper up to ~50,000 products, the few dozen aircraft of a regional day; even at ~300,000;
+the tree wins beyond, and for a single layer at all but the smallest sizes, so the conflict
+test keeps its tree)."""
 
 
 def pairs_within(unit: np.ndarray, scenario: np.ndarray, n_first: int, radius_m: float) -> tuple[np.ndarray, np.ndarray]:

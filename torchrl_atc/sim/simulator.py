@@ -24,7 +24,7 @@ import numpy as np
 from torchrl_atc.data.flightplan import FlightPlans
 from torchrl_atc.geodesy import EARTH_RADIUS_M
 from torchrl_atc.keys import EVENTS, KEEP, N_ACTIONS
-from torchrl_atc.sim import proximity, reward
+from torchrl_atc.sim import reward
 from torchrl_atc.sim.config import SimConfig
 from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
 from torchrl_atc.sim.observations import Kinematic, Observation, observe
@@ -381,13 +381,10 @@ class Simulator:
     def _candidate_pairs(self, traj: Trajectory, scenario: np.ndarray, extra_m: float = 0.0):
         """Pairs that may come within R_s during the step: closer than R_s at mid-step plus
         twice the distance anyone flies in half a step (an exact bound), plus ``extra_m``."""
-        tree = ScenarioTree(traj.unit_at(self.config.substeps // 2), scenario)
-        return tree.pairs(self._candidate_radius_m(traj, extra_m))
-
-    def _candidate_radius_m(self, traj: Trajectory, extra_m: float = 0.0) -> float:
         cfg = self.config
         reach = traj.max_speed_mps * cfg.step_s / 2
-        return cfg.separation_m + 2 * reach + extra_m + 1.0
+        tree = ScenarioTree(traj.unit_at(cfg.substeps // 2), scenario)
+        return tree.pairs(cfg.separation_m + 2 * reach + extra_m + 1.0)
 
     def _pair_lost(self, ta: Trajectory, i: np.ndarray, tb: Trajectory, j: np.ndarray) -> np.ndarray:
         """Loss of separation of pairs (``ta[i]``, ``tb[j]``) during the step, bool [M]."""
@@ -427,30 +424,11 @@ class Simulator:
         """Per present aircraft: lost separation during the step; the pairs that lost it
         (global ids [P, 2], smaller first)."""
         sc = self.scenario_of[present]
+        i, j = self._candidate_pairs(traj, sc)
+        lost = self._pair_lost(traj, i, traj, j)
         n = len(present)
-        if n * n > proximity.DIRECT_PAIRS_MAX:
-            i, j = self._candidate_pairs(traj, sc)
-            lost = self._pair_lost(traj, i, traj, j)
-            li, lj = i[lost], j[lost]
-        else:
-            # a regional day: candidates from all pairwise cosines (a superset of the tree's by
-            # pairs too far apart to lose separation), and the tree, whose order the lost pairs
-            # are reported in, only when some pair lost it
-            cfg = self.config
-            mid = traj.unit_at(cfg.substeps // 2)
-            i, j = proximity.pairs_within(mid[None], sc, n, self._candidate_radius_m(traj))
-            lost = self._pair_lost(traj, i, traj, j)
-            li = lj = i[:0]
-            if lost.any():
-                ti, tj = ScenarioTree(mid, sc).pairs(self._candidate_radius_m(traj))
-                in_tree = np.isin(ti * n + tj, i[lost] * n + j[lost])
-                li, lj = ti[in_tree], tj[in_tree]
-                if len(li) != np.count_nonzero(lost):  # a lost pair the tree missed: as the tree alone
-                    i, j = ti, tj
-                    lost = self._pair_lost(traj, i, traj, j)
-                    li, lj = i[lost], j[lost]
         flag = (np.bincount(i, lost, n) + np.bincount(j, lost, n)) > 0
-        pairs = np.stack((present[li], present[lj]), axis=1)
+        pairs = np.stack((present[i[lost]], present[j[lost]]), axis=1)
         return flag, np.sort(pairs, axis=1)
 
     def _own_events(self, ids: np.ndarray, traj: Trajectory) -> np.ndarray:
