@@ -19,6 +19,7 @@ import numpy as np
 
 from torchrl_atc.geodesy import EARTH_RADIUS_M
 from torchrl_atc.sim.kinematics import fly
+from torchrl_atc.sim import proximity
 from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, norm
 
 MISS_CAP_M = 50_000.0
@@ -70,24 +71,28 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     offset = np.concatenate((sim.offset_mps[present], np.minimum(own + cfg.speed_step_mps, band),
                              np.maximum(own - cfg.speed_step_mps, -band)))
     traj, window = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
-                       sim._t0(ids), horizon_s, substeps, window)
-    units = traj.sample_units(slice(None))  # [n + 2 n_a, S+1, 3]
+                       sim._t0(ids), horizon_s, substeps, window, summary=False)
 
     # pairs that may pass within the cap: near each other at some step boundary, give or take
     # how far anyone flies in half a step (the fastest of all three trajectories: a bound is
     # all this needs, and a pair farther apart passes farther than the cap). The boundaries
     # are told apart as scenarios are, so one tree finds the pairs of every boundary.
     reach = MISS_CAP_M + traj.max_speed_mps * cfg.step_s + cfg.speed_step_mps * horizon_s
-    boundaries = units[:n, ::samples_per_step]  # [n, H+1, 3]
-    layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + sim.scenario_of[present]
-    p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
-    key = np.sort(p % n * n + q % n)
-    key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
-    i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
+    seg, frac = traj.sample_seg[:n, ::samples_per_step], traj.sample_frac[:n, ::samples_per_step]
+    boundaries = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3)  # [n, H+1, 3]
+    scenario = sim.scenario_of[present]
+    if n_a * n * boundaries.shape[1] <= proximity.DIRECT_PAIRS_MAX:
+        i, j = proximity.pairs_within(boundaries.transpose(1, 0, 2), scenario, n_a, reach)
+    else:
+        layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + scenario
+        p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
+        key = np.sort(p % n * n + q % n)
+        key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
+        i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
     if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
         lim = cfg.vertical_separation_m - VERTICAL_EPS_M
         dh = traj.altitude_m[j] - traj.altitude_m[i]
-        near = ~((dh.min(axis=1) >= lim) | (dh.max(axis=1) <= -lim))
+        near = ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
         i, j = i[near], j[near]
     i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
     mine = i < n_a
@@ -100,8 +105,14 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     a, b = np.concatenate((i, n + i, n + n_a + i)), np.concatenate((j, j, j))
     t = traj.t0_s[b, None] + horizon_s / substeps * np.arange(substeps + 1)  # [3m, S+1]
     vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
-    miss, when = _closest(units[a], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
-                          units[b], traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t, vertical)
+    # every sample's position, of the rows some pair needs only
+    need = np.zeros(len(traj), dtype=bool)
+    need[a] = True
+    need[j] = True
+    units = traj.sample_units(np.flatnonzero(need))  # [R, S+1, 3]
+    slot = np.cumsum(need) - 1  # each needed row's place in units
+    miss, when = _closest(units[slot[a]], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
+                          units[slot[b]], traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t, vertical)
     best = np.full(3 * n_a, MISS_CAP_M)
     np.minimum.at(best, np.repeat(np.arange(3) * n_a, m) + np.concatenate((i, i, i)), np.minimum(miss, MISS_CAP_M))
     best = best.reshape(3, n_a)
@@ -115,8 +126,9 @@ def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):
     """[M] the smallest horizontal distance of pairs over their sampled trajectories, at
     instants when both are airborne (and closer than ``vertical_m`` vertically, if given),
     and [M] when it happens (inf where never)."""
-    r0 = (unit_b[:, :-1] - unit_a[:, :-1]) * EARTH_RADIUS_M  # [M, S, 3]
-    dr = (unit_b[:, 1:] - unit_a[:, 1:]) * EARTH_RADIUS_M - r0
+    r = (unit_b - unit_a) * EARTH_RADIUS_M  # [M, S+1, 3]
+    r0 = r[:, :-1]
+    dr = r[:, 1:] - r0
     tau = np.clip(-np.einsum("msk,msk->ms", r0, dr) / np.maximum(np.einsum("msk,msk->ms", dr, dr), 1e-9), 0.0, 1.0)
     dist = norm(r0 + dr * tau[..., None])
     at = t[:, :-1] + tau * (t[:, 1:] - t[:, :-1])

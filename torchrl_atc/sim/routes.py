@@ -81,6 +81,16 @@ class Routes:
         if n_f and (self.total_dist_m.max() >= _DIST_STRIDE or (self.sched_last_s.max() - self._t0) >= _TIME_STRIDE):
             raise ValueError("a route is longer than the lookup stride allows")
 
+        # lookup tables of the hot paths (one gather instead of an index shift and a select)
+        def after(x):  # row p: point p + 1's value (the last row repeats itself)
+            return np.concatenate((x[1:], x[-1:]))
+
+        self.next_cum_dist_m = after(self.cum_dist_m)  # [P] the route distance at the end of segment p
+        self.next_altitude_m = after(self.altitude_m)  # [P] the altitude at the end of segment p
+        self._ends = np.concatenate((self.unit, after(self.unit)), axis=1)  # [P, 6] segment p's two end points
+        self._has_len = self.seg_len_m > 0
+        self._safe_len = np.where(self._has_len, self.seg_len_m, 1.0)
+
     @property
     def n_flights(self) -> int:
         return self.plans.n_flights
@@ -103,29 +113,30 @@ class Routes:
         """
         frac = self.fraction(seg, dist_m)
         f = np.minimum(np.maximum(frac, 0.0), 1.0)
-        return self._along(seg, frac), (1.0 - f) * self.altitude_m[seg] + f * self.altitude_m[seg + 1]
+        return self.along(seg, frac), (1.0 - f) * self.altitude_m[seg] + f * self.altitude_m[seg + 1]
 
     def unit_at(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
         """The unit vectors of :meth:`position` alone."""
-        return self._along(seg, self.fraction(seg, dist_m))
+        return self.along(seg, self.fraction(seg, dist_m))
 
-    def _along(self, seg: np.ndarray, frac: np.ndarray) -> np.ndarray:
+    def along(self, seg: np.ndarray, frac: np.ndarray) -> np.ndarray:
         """Unit vectors [N, 3] a fraction ``frac`` along segment ``seg``'s great circle."""
-        a, b = self.unit.take(seg, axis=0), self.unit.take(seg + 1, axis=0)
-        omega = self.seg_angle[seg]
+        ends = self._ends.take(seg, axis=0)
+        a, b = ends[:, :3], ends[:, 3:]
+        omega = self.seg_angle.take(seg)
         # sin(xω)/sin(ω) tends to x for a (near) zero-length segment
-        tiny, s = self._tiny[seg], self._sin_angle[seg]
+        tiny, s = self._tiny.take(seg), self._sin_angle.take(seg)
         rest = 1.0 - frac
-        wa = np.where(tiny, rest, np.sin(rest * omega) / s)[:, None]
-        wb = np.where(tiny, frac, np.sin(frac * omega) / s)[:, None]
-        u = wa * a + wb * b
+        wa, wb = np.sin(rest * omega) / s, np.sin(frac * omega) / s
+        if tiny.any():
+            wa, wb = np.where(tiny, rest, wa), np.where(tiny, frac, wb)
+        u = wa[:, None] * a + wb[:, None] * b
         u /= np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
         return u
 
     def fraction(self, seg: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
         """How far along segment ``seg`` distance ``dist_m`` lies (0 on a zero-length one)."""
-        length = self.seg_len_m[seg]
-        return np.where(length > 0, (dist_m - self.cum_dist_m[seg]) / np.where(length > 0, length, 1.0), 0.0)
+        return np.where(self._has_len.take(seg), (dist_m - self.cum_dist_m.take(seg)) / self._safe_len.take(seg), 0.0)
 
     def direction(self, unit: np.ndarray, seg: np.ndarray) -> np.ndarray:
         """Unit tangent vectors [N, 3] at positions ``unit`` towards the end of segment ``seg``."""
