@@ -210,6 +210,9 @@ def _train(args) -> int:
         if device == "cuda" and not torch.cuda.is_available():
             figures["cuda"] = None
             continue
+        if device == "cpu" and args.backend == "local" and 1 in workers:  # that run is this one: not again
+            figures["cpu_update_aircraft_steps_per_s"] = figures["workers1"]["update_aircraft_steps_per_s"]
+            continue
         s, epochs = _train_run(args.source, args.frames, workers=1, device=device)
         figures[f"{device}_update_aircraft_steps_per_s"] = s["aircraft_steps"] * epochs / s["update_seconds"]
     if "cuda_update_aircraft_steps_per_s" in figures:

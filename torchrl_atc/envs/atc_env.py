@@ -249,16 +249,15 @@ class ATCEnv(EnvBase):
             raise ValueError(f"ATCEnv renders mode='rgb_array' only (no screen), got {mode!r}")
         if self._last is None:
             raise RuntimeError("reset the environment before rendering it")
-        from torchrl_atc.maps import traffic_rgb_array
+        from torchrl_atc.maps import clock, traffic_rgb_array
 
         group = self._last[GROUP][scenario]
         mask, local = group["mask"], group["local"][group["mask"]].double()
         column = {name: i for i, name in enumerate(self.layout["local_features"])}
         heading = torch.atan2(local[:, column["heading_sin"]], local[:, column["heading_cos"]])
         conflict = group["info", "events"][mask][:, self.layout["events"].index("conflict")] > 0
-        clock = float(self._last["time_s"][scenario])
         title = (f"{self.layout['source']} · {self.session_config.split} scenario {int(self._last['scenario'][scenario])}"
-                 f" · {int(clock // 3600) % 24:02d}:{int(clock % 3600 // 60):02d} UTC · {int(mask.sum())} aircraft")
+                 f" · {clock(self._last['time_s'][scenario])} UTC · {int(mask.sum())} aircraft")
         return traffic_rgb_array(torch.rad2deg(local[:, column["lat_rad"]]).numpy(),
                                  torch.rad2deg(local[:, column["lon_rad"]]).numpy(), conflict.numpy(),
                                  heading_deg=torch.rad2deg(heading).numpy(), title=title,

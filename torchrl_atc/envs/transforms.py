@@ -1,8 +1,8 @@
 """TorchRL transforms that shape ``ATCEnv``'s observations for learned policies.
 
-:func:`deep_observation` appends one flat vector per aircraft, ``("aircraft", "observation")``
-= local (7) + nearest neighbours (N×3) + the two 3×3 geohash grids (18), built from TorchRL's
-own ``FlattenObservation`` and ``CatTensors`` (the original keys stay, for KBSF and logs).
+:func:`deep_observation` writes a flat vector per aircraft of a subset of the features, by
+name (``ATCEnv`` already observes the whole one as ``("aircraft", "observation")``), built
+from TorchRL's own ``FlattenObservation`` and ``CatTensors`` (the original keys stay).
 :func:`masked_observation_norm` is TorchRL's ``ObservationNorm`` with its statistics taken
 over real aircraft only: padded slots hold zeros and would drag a plain running mean/std
 towards them. :class:`AircraftReturn` is TorchRL's ``RewardSum`` per aircraft: a slot's sum

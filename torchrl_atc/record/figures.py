@@ -4,21 +4,15 @@ time of day (UTC, the scenario's clock). Rendered with Agg, no screen needed."""
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
-from torchrl_atc.maps import AIRCRAFT, CONFLICT, draw_basemap, draw_traffic, fit
+from torchrl_atc.maps import AIRCRAFT, CONFLICT, clock, draw_basemap, draw_traffic, fit
 from torchrl_atc.record.traffic import DayTraffic
 
 TRAIL_STEPS = 5
 """Steps of recent track behind each aircraft in an animation (5 × 4 min = 20 min)."""
-
-
-def clock(time_s: float) -> str:
-    """``time_s`` (s since the Unix epoch) as ``YYYY-MM-DD HH:MM``, UTC."""
-    return datetime.fromtimestamp(float(time_s), tz=timezone.utc).strftime("%Y-%m-%d %H:%M")
 
 
 def day_title(day: DayTraffic) -> str:

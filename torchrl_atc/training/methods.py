@@ -111,7 +111,8 @@ def load_trained(settings: EnvSettings, method: Method, run: RunDir, split: str,
 
 # --------------------------------------------------------------- deep MARL
 def _deep_transforms(local=None, neighbours=None):
-    return [deep_observation(local=local, neighbours=neighbours)]
+    """Every feature: the env's own flat observation already is that; a subset: selected here."""
+    return [] if local is None and neighbours is None else [deep_observation(local=local, neighbours=neighbours)]
 
 
 def _deep_models(env) -> Models:
@@ -148,7 +149,7 @@ def ddmarl() -> Method:
 
 # ---------------------------------------------------------------- ensemble
 def _ensemble_transforms():
-    return [deep_observation(), deep_observation(with_grids=False, out_key=KBSF_OBSERVATION)]
+    return [deep_observation(with_grids=False, out_key=KBSF_OBSERVATION)]  # beside the env's full observation
 
 
 def _ensemble_models(kbsf_path: str, deep_checkpoint: str, env) -> Models:
