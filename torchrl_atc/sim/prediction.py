@@ -100,33 +100,59 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     if len(i) == 0:
         return Prediction.nothing(n_a, horizon_s), window
 
-    # each agent's row in the three trajectories against its partner keeping its speed
-    m = len(i)
-    a, b = np.concatenate((i, n + i, n + n_a + i)), np.concatenate((j, j, j))
-    t = traj.t0_s[b, None] + horizon_s / substeps * np.arange(substeps + 1)  # [3m, S+1]
+    # each agent's three trajectories against its partner keeping its speed, measured only
+    # where they may pass within the cap (the others are capped alike): the pairs whose
+    # passes keeping speed are far enough that no speed step brings them within it go first
+    sample_s = horizon_s / substeps
     vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
-    # every sample's position, of the rows some pair needs only
-    need = np.zeros(len(traj), dtype=bool)
-    need[a] = True
-    need[j] = True
+    need = np.zeros(len(traj), dtype=bool)  # every sample's position, of the rows some pair needs only
+    need[i], need[n + i], need[n + n_a + i], need[j] = True, True, True, True
     units = traj.sample_units(np.flatnonzero(need))  # [R, S+1, 3]
     slot = np.cumsum(need) - 1  # each needed row's place in units
-    miss, when = _closest(units[slot[a]], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
-                          units[slot[b]], traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t, vertical)
-    best = np.full(3 * n_a, MISS_CAP_M)
-    np.minimum.at(best, np.repeat(np.arange(3) * n_a, m) + np.concatenate((i, i, i)), np.minimum(miss, MISS_CAP_M))
-    best = best.reshape(3, n_a)
+    r = (units[slot[j]] - units[slot[i]]) * EARTH_RADIUS_M  # [m, S+1, 3] relative positions keeping speed
+    bound = _pass_bound(r)
+    # a speed step moves the agent at most a step's speed times the time flown along its route
+    # (with 5 % and a metre of slack for the route's geometry and rounding)
+    drift = 1.05 * cfg.speed_step_mps * sample_s * np.arange(1, substeps + 1) + 1.0
+    maybe = (bound - drift < MISS_CAP_M + 1.0).any(axis=1)
+    i, j, r, bound = i[maybe], j[maybe], r[maybe], bound[maybe]
+    t = traj.t0_s[j, None] + sample_s * np.arange(substeps + 1)  # [m, S+1]
+    best = np.full((3, n_a), MISS_CAP_M)
+    for k, rows in enumerate((i, n + i, n + n_a + i)):  # keeping speed, faster, slower
+        if k:
+            r = (units[slot[j]] - units[slot[rows]]) * EARTH_RADIUS_M
+            bound = _pass_bound(r)
+        near = (bound < MISS_CAP_M + 1.0).any(axis=1)
+        a, b = rows[near], j[near]
+        miss, when = _closest(r[near], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
+                              traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t[near], vertical)
+        np.minimum.at(best[k], i[near], np.minimum(miss, MISS_CAP_M))
+        if k == 0:
+            closest = i[near], miss, when - t[near, 0]
     at = np.full(n_a, horizon_s)
-    hit = (miss[:m] <= best[0, i]) & (miss[:m] < MISS_CAP_M)  # the pair that sets each agent's closest pass
-    at[i[hit]] = (when[:m] - t[:m, 0])[hit]
+    agent, miss, after_s = closest
+    hit = (miss <= best[0, agent]) & (miss < MISS_CAP_M)  # the pair that sets each agent's closest pass
+    at[agent[hit]] = after_s[hit]
     return Prediction(best[0], at, best[1], best[2]), window
 
 
-def _closest(unit_a, alt_a, window_a, unit_b, alt_b, window_b, t, vertical_m):
-    """[M] the smallest horizontal distance of pairs over their sampled trajectories, at
-    instants when both are airborne (and closer than ``vertical_m`` vertically, if given),
-    and [M] when it happens (inf where never)."""
-    r = (unit_b - unit_a) * EARTH_RADIUS_M  # [M, S+1, 3]
+def _pass_bound(r):
+    """[M, S] a lower bound of how close pairs pass in each sampling interval, from their
+    relative positions ``r`` [M, S+1, 3] (m, linear between samples): a point of a chord is
+    no farther from either end than half its length, so no pass is closer than the nearer
+    end less half the chord.
+
+    A filter, cheaper than the measurement: over Europe four out of five candidate pairs
+    never come within the cap of one another (measured: 2.0 of 11.6 million pair
+    trajectories a day)."""
+    d = norm(r)
+    return np.minimum(d[:, :-1], d[:, 1:]) - 0.5 * norm(r[:, 1:] - r[:, :-1])
+
+
+def _closest(r, alt_a, window_a, alt_b, window_b, t, vertical_m):
+    """[M] the smallest horizontal distance of pairs over their sampled trajectories (``r``
+    [M, S+1, 3]: b's position less a's, m), at instants when both are airborne (and closer
+    than ``vertical_m`` vertically, if given), and [M] when it happens (inf where never)."""
     r0 = r[:, :-1]
     dr = r[:, 1:] - r0
     tau = np.clip(-np.einsum("msk,msk->ms", r0, dr) / np.maximum(np.einsum("msk,msk->ms", dr, dr), 1e-9), 0.0, 1.0)
