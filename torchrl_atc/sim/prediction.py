@@ -26,6 +26,12 @@ MISS_CAP_M = 50_000.0
 """Choice: a predicted miss of more than 50 km (five separation minima) is reported as 50 km:
 nothing to act on, and a bounded feature."""
 
+PRUNE_FROM_PAIRS = 1000
+"""From this many candidate pairs, those that cannot pass within :data:`MISS_CAP_M` are
+dropped before their closest pass is measured (:func:`_pass_bound`). Measured: over Europe
+(~10,000 pairs a step) the filter halves the day; on the ELSA day (~50) its extra calls cost
+more than the rows it saves."""
+
 
 @dataclass
 class Prediction:
@@ -100,39 +106,37 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     if len(i) == 0:
         return Prediction.nothing(n_a, horizon_s), window
 
-    # each agent's three trajectories against its partner keeping its speed, measured only
-    # where they may pass within the cap (the others are capped alike): the pairs whose
-    # passes keeping speed are far enough that no speed step brings them within it go first
+    # each agent's row in the three trajectories against its partner keeping its speed
     sample_s = horizon_s / substeps
-    vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
     need = np.zeros(len(traj), dtype=bool)  # every sample's position, of the rows some pair needs only
     need[i], need[n + i], need[n + n_a + i], need[j] = True, True, True, True
     units = traj.sample_units(np.flatnonzero(need))  # [R, S+1, 3]
     slot = np.cumsum(need) - 1  # each needed row's place in units
-    r = (units[slot[j]] - units[slot[i]]) * EARTH_RADIUS_M  # [m, S+1, 3] relative positions keeping speed
-    bound = _pass_bound(r)
-    # a speed step moves the agent at most a step's speed times the time flown along its route
-    # (with 5 % and a metre of slack for the route's geometry and rounding)
-    drift = 1.05 * cfg.speed_step_mps * sample_s * np.arange(1, substeps + 1) + 1.0
-    maybe = (bound - drift < MISS_CAP_M + 1.0).any(axis=1)
-    i, j, r, bound = i[maybe], j[maybe], r[maybe], bound[maybe]
-    t = traj.t0_s[j, None] + sample_s * np.arange(substeps + 1)  # [m, S+1]
-    best = np.full((3, n_a), MISS_CAP_M)
-    for k, rows in enumerate((i, n + i, n + n_a + i)):  # keeping speed, faster, slower
-        if k:
-            r = (units[slot[j]] - units[slot[rows]]) * EARTH_RADIUS_M
-            bound = _pass_bound(r)
-        near = (bound < MISS_CAP_M + 1.0).any(axis=1)
-        a, b = rows[near], j[near]
-        miss, when = _closest(r[near], traj.altitude_m[a], (traj.start_s[a], traj.end_s[a]),
-                              traj.altitude_m[b], (traj.start_s[b], traj.end_s[b]), t[near], vertical)
-        np.minimum.at(best[k], i[near], np.minimum(miss, MISS_CAP_M))
-        if k == 0:
-            closest = i[near], miss, when - t[near, 0]
+    prune = len(i) >= PRUNE_FROM_PAIRS
+    if prune:  # first the pairs whose passes keeping speed no speed step brings within the cap
+        bound = _pass_bound((units[slot[j]] - units[slot[i]]) * EARTH_RADIUS_M)
+        # a speed step moves the agent at most a step's speed times the time flown along its
+        # route (with 5 % and a metre of slack for the route's geometry and rounding)
+        drift = 1.05 * cfg.speed_step_mps * sample_s * np.arange(1, substeps + 1) + 1.0
+        maybe = (bound - drift < MISS_CAP_M + 1.0).any(axis=1)
+        i, j = i[maybe], j[maybe]
+    m = len(i)
+    a, b = np.concatenate((i, n + i, n + n_a + i)), np.concatenate((j, j, j))
+    r = (units[slot[b]] - units[slot[a]]) * EARTH_RADIUS_M  # [3m, S+1, 3] relative positions
+    t = traj.t0_s[b, None] + sample_s * np.arange(substeps + 1)  # [3m, S+1]
+    # measured only where they may pass within the cap: the others are capped alike
+    near = (_pass_bound(r) < MISS_CAP_M + 1.0).any(axis=1) if prune else np.ones(3 * m, dtype=bool)
+    miss, when = np.full(3 * m, np.inf), np.full(3 * m, np.inf)
+    miss[near], when[near] = _closest(r[near] if prune else r, traj.altitude_m[a[near]],
+                                      (traj.start_s[a[near]], traj.end_s[a[near]]), traj.altitude_m[b[near]],
+                                      (traj.start_s[b[near]], traj.end_s[b[near]]), t[near],
+                                      cfg.vertical_separation_m if cfg.vertical_rule else None)
+    best = np.full(3 * n_a, MISS_CAP_M)
+    np.minimum.at(best, np.repeat(np.arange(3) * n_a, m) + np.concatenate((i, i, i)), np.minimum(miss, MISS_CAP_M))
+    best = best.reshape(3, n_a)
     at = np.full(n_a, horizon_s)
-    agent, miss, after_s = closest
-    hit = (miss <= best[0, agent]) & (miss < MISS_CAP_M)  # the pair that sets each agent's closest pass
-    at[agent[hit]] = after_s[hit]
+    hit = (miss[:m] <= best[0, i]) & (miss[:m] < MISS_CAP_M)  # the pair that sets each agent's closest pass
+    at[i[hit]] = (when[:m] - t[:m, 0])[hit]
     return Prediction(best[0], at, best[1], best[2]), window
 
 
