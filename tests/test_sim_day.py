@@ -177,3 +177,30 @@ def test_candidate_pairs_from_the_tree_or_all_cosines_reproduce_the_reference(mo
         prefix = f"{run}.field."
         assert {name: h.hexdigest() for name, h in got.fields.items()} == {
             k[len(prefix):]: str(reference[k]) for k in reference.files if k.startswith(prefix)}
+
+
+def test_pruned_prediction_equals_the_full_measurement(elsa, monkeypatch):
+    # 16 scenarios at once give a few thousand candidate pairs at the peak: with pruning from
+    # the first pair, every predicted feature comes out the same to the bit, from fewer
+    # measured pair trajectories
+    from torchrl_atc.sim import prediction
+
+    shifts = ScenarioSet.of_split(elsa, "test").shifts_batch(np.arange(16))
+    measured = {}
+
+    def fly(prune_from):
+        monkeypatch.setattr(prediction, "PRUNE_FROM_PAIRS", prune_from)
+        rows = []
+        closest = prediction._closest
+        monkeypatch.setattr(prediction, "_closest", lambda r, *a: rows.append(len(r)) or closest(r, *a))
+        sim, rng, local = Simulator(elsa), np.random.default_rng(3), []
+        r = sim.reset(shifts)
+        for _ in range(70):  # past the morning peak
+            local.append(r.observation.local.copy())
+            r = sim.step(rng.integers(0, 3, len(r.observation.ids)))
+        measured[prune_from] = sum(rows)
+        return local
+
+    full, pruned = fly(10**9), fly(0)
+    assert all(np.array_equal(a, b) for a, b in zip(full, pruned, strict=True))
+    assert measured[0] < 0.7 * measured[10**9]
