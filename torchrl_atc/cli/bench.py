@@ -14,9 +14,9 @@ import numpy as np
 from torchrl_atc.cli.common import add_json, add_reward, add_sim_options, add_source, emit
 from torchrl_atc.cli.sim_cmd import config_from, scenario_shifts
 from torchrl_atc.data import data_dir, load_source
-from torchrl_atc.keys import MASK
+from torchrl_atc.keys import MASK, N_ACTIONS
 from torchrl_atc.sim import Simulator
-from torchrl_atc.sim.rollout import rollout
+from torchrl_atc.sim.rollout import keep_schedule, rollout
 
 
 def register(groups) -> None:
@@ -32,7 +32,7 @@ def register(groups) -> None:
     add_json(p)
     p.set_defaults(func=_sim)
 
-    p = cmds.add_parser("env", help="a whole day through ATCEnv with a random policy: inproc against NNG")
+    p = cmds.add_parser("env", help="a whole day through ATCEnv with a random policy: the simulator alone, inproc and NNG")
     add_source(p, default="elsa")
     add_reward(p)
     p.add_argument("--batch", type=int, default=1, help="scenarios per environment (test split; default: %(default)s)")
@@ -65,9 +65,9 @@ def register(groups) -> None:
     p.set_defaults(func=_kbsf)
 
 
-def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int):
-    rollout(sim, shifts)  # warm-up: first-touch allocations, lazy imports
-    runs = [rollout(sim, shifts) for _ in range(repeat)]
+def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int, policy=keep_schedule):
+    rollout(sim, shifts, policy)  # warm-up: first-touch allocations, lazy imports
+    runs = [rollout(sim, shifts, policy) for _ in range(repeat)]
     seconds = [r.seconds for r in runs]
     return runs[0], statistics.median(seconds), min(seconds)
 
@@ -102,59 +102,77 @@ def _sim(args) -> int:
     return 0
 
 
-def _env_day(env, repeat: int):
-    """Median seconds of one day: reset, then random actions (EnvBase.rand_step) until every
-    scenario of the batch has ended once; also the step and aircraft-step counts."""
+def _env_day(env) -> tuple[float, int, int]:
+    """One day through ``env``: reset, then random actions (EnvBase.rand_step) until every
+    scenario of the batch has ended once. Returns seconds, steps and aircraft-steps."""
     import torch
     from torchrl.envs.utils import step_mdp
 
-    def day():
-        torch.manual_seed(0)
-        start = time.perf_counter()
-        td = env.reset()
-        ended = torch.zeros(env.batch_size, dtype=torch.bool)
-        steps = agent_steps = 0
-        while not ended.all():
-            agent_steps += int(td.get(MASK).sum())
-            td = env.rand_step(td)
-            ended |= td.get(("next", "done")).reshape(-1)
-            td = step_mdp(td)
-            steps += 1
-        return time.perf_counter() - start, steps, agent_steps
+    torch.manual_seed(0)
+    start = time.perf_counter()
+    td = env.reset()
+    ended = torch.zeros(env.batch_size, dtype=torch.bool)
+    steps = agent_steps = 0
+    while not ended.all():
+        agent_steps += int(td.get(MASK).sum())
+        td = env.rand_step(td)
+        ended |= td.get(("next", "done")).reshape(-1)
+        td = step_mdp(td)
+        steps += 1
+    return time.perf_counter() - start, steps, agent_steps
 
-    day()  # warm-up
-    runs = [day() for _ in range(repeat)]
-    return statistics.median(r[0] for r in runs), runs[0][1], runs[0][2]
+
+def _raw_day(session) -> tuple[float, int, int]:
+    """The same day on the simulator alone (an in-process environment's, whose every reset
+    draws the same scenarios): seeded random actions, the same horizon."""
+    rng = np.random.default_rng(0)
+    shifts = session.scenarios.shifts_batch(session.scenario_index)
+    summary = rollout(session.sim, shifts, lambda obs, sim: rng.integers(0, N_ACTIONS, len(obs.ids)))
+    return summary.seconds, summary.steps, summary.aircraft_steps
 
 
 def _env(args) -> int:
+    """The simulator alone, ATCEnv in-process and ATCEnv over NNG on the same scenarios (the
+    first ``--batch`` of the test split, every day), one day of each in turn per round, so
+    that a change of the machine's load falls on all three alike."""
     from torchrl_atc.envs import ATCEnv
 
-    figures = {"source": args.source, "batch": args.batch}
-    for backend in ("inproc", "spawn"):
-        env = ATCEnv(args.source, split="test", num_scenarios=args.batch, reward=args.reward,
-                     backend=backend, data_dir=args.data_dir)
-        session = env._session
-        if backend == "spawn":
-            session.timings.update(dict.fromkeys(session.timings, 0))
-        seconds, steps, agent_steps = _env_day(env, args.repeat)
-        name = "nng" if backend == "spawn" else "inproc"
-        figures[f"{name}_day_seconds"] = seconds
-        figures[f"{name}_steps_per_s"] = steps / seconds
-        figures[f"{name}_aircraft_steps_per_s"] = agent_steps / seconds
-        if backend == "spawn":
-            t = session.timings
-            days = args.repeat + 1
-            figures["nng_seconds_per_day"] = {
-                "server_simulator": t["server_s"] / days,
-                "encode": t["encode_s"] / days,
-                "decode": t["decode_s"] / days,
-                "socket_transport": (t["socket_s"] - t["server_s"]) / days,
-                "tensordict_and_torchrl": seconds - (t["socket_s"] + t["encode_s"] + t["decode_s"]) / days,
-            }
+    envs = {backend: ATCEnv(args.source, split="test", scenarios=list(range(args.batch)), num_scenarios=args.batch,
+                            reward=args.reward, backend=backend, data_dir=args.data_dir)
+            for backend in ("inproc", "spawn")}
+    days = {
+        "inproc": lambda: _env_day(envs["inproc"]),
+        "raw": lambda: _raw_day(envs["inproc"]._session),  # after an inproc day: its scenarios are drawn
+        "nng": lambda: _env_day(envs["spawn"]),
+    }
+    client = envs["spawn"]._session
+    runs = {name: [] for name in days}
+    for round_ in range(args.repeat + 1):  # the first is a warm-up
+        if round_ == 1:
+            client.timings.update(dict.fromkeys(client.timings, 0))
+        for name, day in days.items():
+            runs[name].append(day())
+    for env in envs.values():
         env.close()
-    figures["steps"] = steps
+    figures = {"source": args.source, "batch": args.batch, "steps": runs["inproc"][0][1]}
+    for name, timed in runs.items():
+        seconds = statistics.median(r[0] for r in timed[1:])
+        figures[f"{name}_day_seconds"] = seconds
+        figures[f"{name}_steps_per_s"] = timed[1][1] / seconds
+        figures[f"{name}_aircraft_steps_per_s"] = timed[1][2] / seconds
+    t = client.timings
+    per_day = {k: t[k] / args.repeat for k in ("server_s", "encode_s", "decode_s", "socket_s")}
+    figures["nng_seconds_per_day"] = {
+        "server_simulator": per_day["server_s"],
+        "encode": per_day["encode_s"],
+        "decode": per_day["decode_s"],
+        "socket_transport": per_day["socket_s"] - per_day["server_s"],
+        "tensordict_and_torchrl": figures["nng_day_seconds"] - per_day["socket_s"] - per_day["encode_s"]
+                                  - per_day["decode_s"],
+    }
     figures["ratio"] = figures["nng_steps_per_s"] / figures["inproc_steps_per_s"]
+    for name in ("inproc", "nng"):
+        figures[f"{name}_over_raw"] = figures[f"{name}_aircraft_steps_per_s"] / figures["raw_aircraft_steps_per_s"]
     emit(figures, args.json)
     return 0
 

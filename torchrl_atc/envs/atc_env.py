@@ -237,6 +237,17 @@ class ATCEnv(EnvBase):
         self._last = td.exclude(REWARD)
         return td
 
+    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
+        """Uniform random actions in every slot: the same draw as TorchRL's generic one (the
+        action spec's one leaf), without its walk through the whole spec, which builds a
+        TensorDict per call (measured: 103 µs a step against 7 µs for the draw)."""
+        action = self.full_action_spec[GROUP, "action"].rand()
+        if tensordict is None:
+            return TensorDict({GROUP: TensorDict({"action": action}, batch_size=action.shape)},
+                              batch_size=self.batch_size, device=self.device)
+        tensordict.set((GROUP, "action"), action)
+        return tensordict
+
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
             self._session.seed(int(seed))
@@ -274,12 +285,14 @@ class ATCEnv(EnvBase):
         def t(name):
             return torch.from_numpy(out[name]).to(self.device)
 
-        local, neighbours, grids = t("local"), t("neighbours"), t("grids")
+        # numpy's concatenation, not torch.cat: over all of Europe ([1, 1027, 66]) torch.cat took
+        # 2-7 ms with two threads on a busy 2-core machine (11 µs with one), numpy 29 µs
+        flat = np.concatenate([out["local"], out["neighbours"].reshape(b, s, -1), out["grids"].reshape(b, s, -1)], axis=-1)
         group = {
-            "observation": torch.cat([local, neighbours.flatten(-2), grids.flatten(-3)], dim=-1),
-            "local": local,
-            "neighbours": neighbours,
-            "grids": grids,
+            "observation": torch.from_numpy(flat).to(self.device),
+            "local": t("local"),
+            "neighbours": t("neighbours"),
+            "grids": t("grids"),
             "mask": t("mask"),
             "flight": t("flight"),
         }
