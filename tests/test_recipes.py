@@ -2,6 +2,7 @@
 
 import json
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from torchrl_atc.cli.options import parse
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.recipes import ablations, kbsf, learning_ablations, paper, ppo
 from torchrl_atc.record import read_steps
+from torchrl_atc.sim.config import REWARD_PRESETS, SimConfig
 from torchrl_atc.training.checkpoint import RunDir
 
 
@@ -86,6 +88,33 @@ def test_ablations_recipe_quick(tmp_path, data_dir):
         assert len(picked) == 1 and picked[0].startswith("kbsf width")
     md = (tmp_path / "results.md").read_text()
     assert "### low, band ± 40 m/s" in md and results["questions"] == {"band": ["low", "low, band ± 40 m/s"]}
+
+
+def test_an_ablation_reward_can_be_a_preset_with_overrides():
+    low_mean = ablations.Setting("low, mean centre", ("low", ("fuel_centre", "mean")))
+    weights = SimConfig().with_reward(low_mean.reward_arg).reward
+    assert weights == replace(REWARD_PRESETS["low"], fuel_centre="mean") != REWARD_PRESETS["low"]
+    assert ablations.Setting("dear", (("fuel_per_mps2", -0.04),)).reward_arg == {"fuel_per_mps2": -0.04}
+
+
+@pytest.mark.slow  # four settings, about two minutes
+def test_ablations_centre_quick_charges_the_schedule_only_under_the_mean_centre(tmp_path, data_dir):
+    assert ablations.main(["--quick", "--only", "centre", "--out", str(tmp_path)]) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    medium, medium_mean, low, low_mean = (results["settings"][s.name]["methods"]["baseline"]
+                                          for s in ablations.QUESTIONS["centre"])
+    # the baseline flies the same days under every reward: only its fuel term changes
+    for row in (medium_mean, low, low_mean):
+        assert row["losses_of_separation"] == medium["losses_of_separation"]
+        assert row["terms_per_aircraft"]["delay"] == pytest.approx(medium["terms_per_aircraft"]["delay"])
+    # centred on the schedule, flying it costs no fuel; centred on the route's mean, its speed
+    # changes from stretch to stretch do, at the preset's own weight (low: 1/5 of medium)
+    fuel = {name: row["terms_per_aircraft"]["fuel"] for name, row in
+            zip(("medium", "medium_mean", "low", "low_mean"), (medium, medium_mean, low, low_mean))}
+    assert fuel["medium"] == fuel["low"] == 0 > fuel["medium_mean"]
+    assert fuel["low_mean"] == pytest.approx(fuel["medium_mean"] * REWARD_PRESETS["low"].fuel_per_mps2
+                                             / REWARD_PRESETS["medium"].fuel_per_mps2)
+    assert "### low, mean centre" in (tmp_path / "results.md").read_text()
 
 
 @pytest.mark.slow  # about a minute each; the default suite must stay under 15 min on 2 cores

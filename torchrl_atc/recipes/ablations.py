@@ -17,6 +17,9 @@ validation scenarios pick (as the kbsf recipe does).
   quadrupled.
 - ``band``: does the speed band (schedule ± 20 m/s) cap what low fuel lets a policy win
   back? The same methods with ± 40 m/s.
+- ``centre``: does centring fuel on the scheduled speed of each stretch (ours) instead of
+  the aircraft's average scheduled speed over its route (the paper's literal words,
+  ``fuel_centre="mean"``) change the table? The same methods under both, medium and low fuel.
 
 Writes logs/ablations/results.json and results.md (one table per setting).
 """
@@ -39,6 +42,7 @@ from torchrl_atc.evaluation.report import table
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions
+from torchrl_atc.sim.config import REWARD_PRESETS
 
 PROG = "python -m torchrl_atc.recipes.ablations"
 
@@ -48,18 +52,28 @@ class Setting:
     """A reward and simulator options to fly every method under."""
 
     name: str
-    reward: str | tuple = "medium"  # a preset, or RewardWeights fields as (name, value) pairs
+    # a preset; RewardWeights fields as (name, value) pairs (the others at their defaults);
+    # or a preset followed by such pairs, which override its weights
+    reward: str | tuple = "medium"
     options: tuple = ()  # SimConfig fields to override, as (name, value) pairs
 
     @property
-    def reward_arg(self):
-        return self.reward if isinstance(self.reward, str) else dict(self.reward)
+    def reward_arg(self) -> str | dict:
+        """The reward as ATCEnv takes it: a preset's name, or RewardWeights fields."""
+        if isinstance(self.reward, str):
+            return self.reward
+        if isinstance(self.reward[0], str):  # a preset and its overrides
+            preset, *pairs = self.reward
+            return asdict(REWARD_PRESETS[preset]) | dict(pairs)
+        return dict(self.reward)
 
 
 HIGH, DEAR, DEARER = (Setting(f"fuel {w:g}", (("fuel_per_mps2", w),)) for w in (-0.02, -0.04, -0.08))
 MEDIUM, LOW = Setting("medium"), Setting("low", "low")
 LOW_WIDE = Setting("low, band ± 40 m/s", "low", (("max_speed_offset_mps", 40.0),))
-QUESTIONS = {"width": [MEDIUM, LOW], "fuel": [HIGH, DEAR, DEARER], "band": [LOW, LOW_WIDE]}
+MEDIUM_MEAN, LOW_MEAN = (Setting(f"{p}, mean centre", (p, ("fuel_centre", "mean"))) for p in ("medium", "low"))
+QUESTIONS = {"width": [MEDIUM, LOW], "fuel": [HIGH, DEAR, DEARER], "band": [LOW, LOW_WIDE],
+             "centre": [MEDIUM, MEDIUM_MEAN, LOW, LOW_MEAN]}
 
 
 @dataclass
