@@ -58,8 +58,8 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
 
     One pass for all: the trajectories of everyone keeping its speed and of each agent a
     speed step faster and slower are flown together, the pairs near each other at some
-    step boundary come from one tree over every boundary's positions, and the closest
-    passes of all three from one evaluation over their pairs."""
+    sample come from one tree over every sample's positions, and the closest passes of all
+    three from one evaluation over the pairs that may pass within the cap."""
     cfg = sim.config
     agents = sim.active_ids
     horizon_s = horizon_steps * cfg.step_s
@@ -79,19 +79,23 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     traj, window = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
                        sim._t0(ids), horizon_s, substeps, window, summary=False)
 
-    # pairs that may pass within the cap: near each other at some step boundary, give or take
-    # how far anyone flies in half a step (the fastest of all three trajectories: a bound is
-    # all this needs, and a pair farther apart passes farther than the cap). The boundaries
-    # are told apart as scenarios are, so one tree finds the pairs of every boundary.
-    reach = MISS_CAP_M + traj.max_speed_mps * cfg.step_s + cfg.speed_step_mps * horizon_s
-    seg, frac = traj.sample_seg[:n, ::samples_per_step], traj.sample_frac[:n, ::samples_per_step]
-    boundaries = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3)  # [n, H+1, 3]
+    # pairs that may pass within the cap: near each other at some sample, give or take how far
+    # two aircraft fly apart in the time to the nearest sample (the fastest of all three
+    # trajectories: a bound is all this needs, and a pair farther apart passes farther than the
+    # cap) and how far a speed step moves the agent. The samples are told apart as scenarios
+    # are, so one tree finds the pairs of all of them. For the few aircraft of a regional day,
+    # the step boundaries alone and matrix products instead (a wider reach, many fewer layers).
+    tree = n_a * n * (horizon_steps + 1) > proximity.DIRECT_PAIRS_MAX
+    stride = 1 if tree else samples_per_step
+    reach = MISS_CAP_M + traj.max_speed_mps * stride * horizon_s / substeps + cfg.speed_step_mps * horizon_s
+    seg, frac = traj.sample_seg[:n, ::stride], traj.sample_frac[:n, ::stride]
+    layers = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3).transpose(1, 0, 2)  # [L, n, 3]
     scenario = sim.scenario_of[present]
-    if n_a * n * boundaries.shape[1] <= proximity.DIRECT_PAIRS_MAX:
-        i, j = proximity.pairs_within(boundaries.transpose(1, 0, 2), scenario, n_a, reach)
-    else:
-        layer = np.arange(boundaries.shape[1])[:, None] * sim.n_scenarios + scenario
-        p, q = ScenarioTree(boundaries.transpose(1, 0, 2).reshape(-1, 3), layer.ravel()).pairs(reach)
+    if not tree:
+        i, j = proximity.pairs_within(layers, scenario, n_a, reach)
+    else:  # 10 m more: the tree measures chords, shorter than the arcs it is given by < 1 m here
+        layer = np.arange(len(layers))[:, None] * sim.n_scenarios + scenario
+        p, q = ScenarioTree(layers.reshape(-1, 3), layer.ravel()).pairs(reach + 10.0)
         key = np.sort(p % n * n + q % n)
         key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
         i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
