@@ -20,7 +20,7 @@ import numpy as np
 from torchrl_atc.geodesy import EARTH_RADIUS_M
 from torchrl_atc.sim.kinematics import fly
 from torchrl_atc.sim import proximity
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, norm
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, arc_m, norm
 
 MISS_CAP_M = 50_000.0
 """Choice: a predicted miss of more than 50 km (five separation minima) is reported as 50 km:
@@ -79,34 +79,54 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     traj, window = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
                        sim._t0(ids), horizon_s, substeps, window, summary=False)
 
+    # how far each agent's faster and slower trajectories are from the one keeping its speed, at
+    # every sample [n_a, S+1] (m): the gap along its route, no shorter than the chord between
+    # the positions (routes are great-circle arcs with distance as arc length, extended the
+    # same way before entry and past the end). Not a speed step times the time flown: the
+    # faster one may reach a faster segment first (so6 has 15 m/s stretches before 200 m/s ones)
+    d = traj.sample_dist_m
+    gap = np.maximum(np.abs(d[n:n + n_a] - d[:n_a]), np.abs(d[n + n_a:] - d[:n_a]))
+
     # pairs that may pass within the cap: near each other at some sample, give or take how far
     # two aircraft fly apart in the time to the nearest sample (the fastest of all three
     # trajectories: a bound is all this needs, and a pair farther apart passes farther than the
-    # cap) and how far a speed step moves the agent. The samples are told apart as scenarios
-    # are, so one tree finds the pairs of all of them. For the few aircraft of a regional day,
-    # the step boundaries alone and matrix products instead (a wider reach, many fewer layers).
+    # cap) and how far a speed step usually moves the agent (a speed step times the horizon);
+    # the few agents it moves farther take part with their faster and slower trajectories too.
+    # The samples are told apart as scenarios are, so one tree finds the pairs of all of them.
+    # For the few aircraft of a regional day, the step boundaries alone and matrix products
+    # instead (a wider reach, many fewer layers).
     tree = n_a * n * (horizon_steps + 1) > proximity.DIRECT_PAIRS_MAX
     stride = 1 if tree else samples_per_step
-    reach = MISS_CAP_M + traj.max_speed_mps * stride * horizon_s / substeps + cfg.speed_step_mps * horizon_s
-    seg, frac = traj.sample_seg[:n, ::stride], traj.sample_frac[:n, ::stride]
-    layers = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3).transpose(1, 0, 2)  # [L, n, 3]
-    scenario = sim.scenario_of[present]
+    usual = cfg.speed_step_mps * horizon_s
+    far = np.flatnonzero(gap.max(axis=1, initial=0.0) > usual)
+    rows = np.concatenate((np.arange(n_a), n + far, n + n_a + far, np.arange(n_a, n)))  # agents first
+    owner = np.concatenate((np.arange(n_a), far, far, np.arange(n_a, n)))  # the aircraft of each row
+    seg, frac = traj.sample_seg[rows, ::stride], traj.sample_frac[rows, ::stride]
+    layers = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3).transpose(1, 0, 2)  # [L, rows, 3]
+    scenario = sim.scenario_of[present][owner]
+    # the searches take great-circle radii and compare chords: the arc of the chord wanted
+    reach = arc_m(MISS_CAP_M + traj.max_speed_mps * stride * horizon_s / substeps + usual) + 1.0
     if not tree:
-        i, j = proximity.pairs_within(layers, scenario, n_a, reach)
-    else:  # 10 m more: the tree measures chords, shorter than the arcs it is given by < 1 m here
+        p, q = proximity.pairs_within(layers, scenario, n_a + 2 * len(far), reach)
+    else:
         layer = np.arange(len(layers))[:, None] * sim.n_scenarios + scenario
-        p, q = ScenarioTree(layers.reshape(-1, 3), layer.ravel()).pairs(reach + 10.0)
-        key = np.sort(p % n * n + q % n)
-        key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
-        i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
-    if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
-        lim = cfg.vertical_separation_m - VERTICAL_EPS_M
-        dh = traj.altitude_m[j] - traj.altitude_m[i]
-        near = ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
-        i, j = i[near], j[near]
+        p, q = ScenarioTree(layers.reshape(-1, 3), layer.ravel()).pairs(reach)
+        p, q = p % len(rows), q % len(rows)
+    p, q = owner[p], owner[q]
+    p, q = np.minimum(p, q)[p != q], np.maximum(p, q)[p != q]
+    key = np.sort(p * n + q)
+    key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
+    i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
     i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
     mine = i < n_a
     i, j = i[mine], j[mine]
+    if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
+        lim = cfg.vertical_separation_m - VERTICAL_EPS_M
+        near = np.zeros(len(i), dtype=bool)
+        for own in (i, n + i, n + n_a + i):  # keeping speed, faster, slower: each its own levels
+            dh = traj.altitude_m[j] - traj.altitude_m[own]
+            near |= ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
+        i, j = i[near], j[near]
     if len(i) == 0:
         return Prediction.nothing(n_a, horizon_s), window
 
@@ -119,10 +139,10 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     prune = len(i) >= PRUNE_FROM_PAIRS
     if prune:  # first the pairs whose passes keeping speed no speed step brings within the cap
         bound = _pass_bound((units[slot[j]] - units[slot[i]]) * EARTH_RADIUS_M)
-        # a speed step moves the agent at most a step's speed times the time flown along its
-        # route (with 5 % and a metre of slack for the route's geometry and rounding)
-        drift = 1.05 * cfg.speed_step_mps * sample_s * np.arange(1, substeps + 1) + 1.0
-        maybe = (bound - drift < MISS_CAP_M + 1.0).any(axis=1)
+        # in an interval, the faster or slower trajectory is no farther from the one keeping
+        # speed than at either end (both are linear between samples); a metre for rounding
+        drift = np.maximum(gap[:, :-1], gap[:, 1:]) + 1.0  # [n_a, S]
+        maybe = (bound - drift[i] < MISS_CAP_M + 1.0).any(axis=1)
         i, j = i[maybe], j[maybe]
     m = len(i)
     a, b = np.concatenate((i, n + i, n + n_a + i)), np.concatenate((j, j, j))
