@@ -152,3 +152,17 @@ def test_a_wheel_of_the_tree_holds_the_recipes_and_the_command(tmp_path):
     assert len(expected) == 6 and expected | {"torchrl_atc/recipes/__init__.py"} <= names
     entry_points = next(n for n in names if n.endswith(".dist-info/entry_points.txt"))
     assert "torchrl-atc = torchrl_atc.cli.main:main" in zipfile.ZipFile(wheel).read(entry_points).decode()
+
+
+def test_bench_env_flies_the_same_days_alone_inproc_and_over_nng(synthetic_day, capsys):
+    # the figures a speed claim rests on: all three fly days of the same length (the same
+    # scenarios and horizon), and the NNG day's split adds up to it
+    import json
+
+    assert main(["bench", "env", "--source", synthetic_day, "--batch", "2", "--repeat", "1", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    for name in ("raw", "inproc", "nng"):
+        assert figures[f"{name}_steps_per_s"] * figures[f"{name}_day_seconds"] == pytest.approx(figures["steps"])
+    split = figures["nng_seconds_per_day"]
+    assert split["server_simulator"] > 0 and sum(split.values()) == pytest.approx(figures["nng_day_seconds"])
+    assert figures["inproc_over_raw"] > 0 and figures["nng_over_raw"] > 0

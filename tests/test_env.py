@@ -49,23 +49,6 @@ def test_specs_hold_on_every_backend(backend, request, make_env):
         env.close()
 
 
-def test_random_actions_are_torchrl_generic_draw(make_env):
-    # ATCEnv.rand_action skips the generic walk through the spec, not its random stream
-    from torchrl.envs import EnvBase
-
-    env = make_env(num_scenarios=2)
-    td = env.reset()
-    draws = []
-    for rand in (env.rand_action, partial(EnvBase.rand_action, env)):
-        torch.manual_seed(1)
-        draws.append((rand(td.clone()), rand()))
-    (ours, ours_new), (generic, generic_new) = draws
-    assert (ours[A, "action"] == generic[A, "action"]).all() and (ours_new == generic_new).all()
-    assert ours_new[A].batch_size == generic_new[A].batch_size == (2, env.n_slots)
-    assert env.full_action_spec.is_in(ours_new)
-    env.close()
-
-
 def _rollout(env, steps=60, seed=5):
     env.set_seed(seed)
     torch.manual_seed(0)

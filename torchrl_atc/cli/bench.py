@@ -14,7 +14,7 @@ import numpy as np
 from torchrl_atc.cli.common import add_json, add_reward, add_sim_options, add_source, emit
 from torchrl_atc.cli.sim_cmd import config_from, scenario_shifts
 from torchrl_atc.data import data_dir, load_source
-from torchrl_atc.keys import MASK, N_ACTIONS
+from torchrl_atc.keys import GROUP, MASK, N_ACTIONS
 from torchrl_atc.sim import Simulator
 from torchrl_atc.sim.rollout import keep_schedule, rollout
 
@@ -35,9 +35,11 @@ def register(groups) -> None:
     p = cmds.add_parser("env", help="a whole day through ATCEnv with a random policy: the simulator alone, inproc and NNG")
     add_source(p, default="elsa")
     add_reward(p)
-    p.add_argument("--batch", type=int, default=1, help="scenarios per environment (test split; default: %(default)s)")
+    p.add_argument("--batch", type=int, default=1,
+                   help="scenarios stepped at once: the first N of the test split, every day (default: %(default)s)")
     p.add_argument("--repeat", type=int, default=3,
-                   help="timed days per backend after one warm-up; the median is reported (default: %(default)s)")
+                   help="timed rounds after one warm-up, each a day of the simulator alone, inproc and NNG; "
+                        "medians are reported (default: %(default)s)")
     add_json(p)
     p.set_defaults(func=_env)
 
@@ -103,19 +105,25 @@ def _sim(args) -> int:
 
 
 def _env_day(env) -> tuple[float, int, int]:
-    """One day through ``env``: reset, then random actions (EnvBase.rand_step) until every
-    scenario of the batch has ended once. Returns seconds, steps and aircraft-steps."""
+    """One day through ``env``: reset, then random actions until every scenario of the batch
+    has ended once. Returns seconds, steps and aircraft-steps.
+
+    The actions are drawn from the action spec's one leaf, what ``EnvBase.rand_step`` draws,
+    without its walk through the whole spec (~0.1 ms a step): the simulator alone gets a plain
+    numpy draw, so both sides pay only for a draw, not for TorchRL's spec machinery."""
     import torch
     from torchrl.envs.utils import step_mdp
 
     torch.manual_seed(0)
+    action = env.full_action_spec[GROUP, "action"]
     start = time.perf_counter()
     td = env.reset()
     ended = torch.zeros(env.batch_size, dtype=torch.bool)
     steps = agent_steps = 0
     while not ended.all():
         agent_steps += int(td.get(MASK).sum())
-        td = env.rand_step(td)
+        td.set((GROUP, "action"), action.rand())
+        td = env.step(td)
         ended |= td.get(("next", "done")).reshape(-1)
         td = step_mdp(td)
         steps += 1
@@ -152,6 +160,7 @@ def _env(args) -> int:
             client.timings.update(dict.fromkeys(client.timings, 0))
         for name, day in days.items():
             runs[name].append(day())
+    t = dict(client.timings)  # before closing: SHUTDOWN is a request too
     for env in envs.values():
         env.close()
     figures = {"source": args.source, "batch": args.batch, "steps": runs["inproc"][0][1]}
@@ -160,7 +169,6 @@ def _env(args) -> int:
         figures[f"{name}_day_seconds"] = seconds
         figures[f"{name}_steps_per_s"] = timed[1][1] / seconds
         figures[f"{name}_aircraft_steps_per_s"] = timed[1][2] / seconds
-    t = client.timings
     per_day = {k: t[k] / args.repeat for k in ("server_s", "encode_s", "decode_s", "socket_s")}
     figures["nng_seconds_per_day"] = {
         "server_simulator": per_day["server_s"],

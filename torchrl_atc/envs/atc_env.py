@@ -237,17 +237,6 @@ class ATCEnv(EnvBase):
         self._last = td.exclude(REWARD)
         return td
 
-    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
-        """Uniform random actions in every slot: the same draw as TorchRL's generic one (the
-        action spec's one leaf), without its walk through the whole spec, which builds a
-        TensorDict per call (measured: 103 µs a step against 7 µs for the draw)."""
-        action = self.full_action_spec[GROUP, "action"].rand()
-        if tensordict is None:
-            return TensorDict({GROUP: TensorDict({"action": action}, batch_size=action.shape)},
-                              batch_size=self.batch_size, device=self.device)
-        tensordict.set((GROUP, "action"), action)
-        return tensordict
-
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
             self._session.seed(int(seed))
