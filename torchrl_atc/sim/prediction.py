@@ -122,10 +122,18 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     i, j = i[mine], j[mine]
     if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
         lim = cfg.vertical_separation_m - VERTICAL_EPS_M
-        near = np.zeros(len(i), dtype=bool)
-        for own in (i, n + i, n + n_a + i):  # keeping speed, faster, slower: each its own levels
-            dh = traj.altitude_m[j] - traj.altitude_m[own]
-            near |= ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
+        alt = traj.altitude_m
+
+        def meets(own, other):
+            dh = alt[other] - alt[own]
+            return ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
+
+        near = meets(i, j)
+        # the faster and slower trajectories have levels of their own where the agent climbs or
+        # descends: a pair is dropped only if all three are apart
+        climbs = ((alt[n:n + n_a] != alt[:n_a]) | (alt[n + n_a:] != alt[:n_a])).any(axis=1)
+        check = np.flatnonzero(~near & climbs[i])
+        near[check] = meets(n + i[check], j[check]) | meets(n + n_a + i[check], j[check])
         i, j = i[near], j[near]
     if len(i) == 0:
         return Prediction.nothing(n_a, horizon_s), window
