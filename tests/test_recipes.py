@@ -97,24 +97,23 @@ def test_an_ablation_reward_can_be_a_preset_with_overrides():
     assert ablations.Setting("dear", (("fuel_per_mps2", -0.04),)).reward_arg == {"fuel_per_mps2": -0.04}
 
 
-@pytest.mark.slow  # four settings, about two minutes
+@pytest.mark.slow  # six settings, about three minutes
 def test_ablations_centre_quick_charges_the_schedule_only_under_the_mean_centre(tmp_path, data_dir):
     assert ablations.main(["--quick", "--only", "centre", "--out", str(tmp_path)]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
-    medium, medium_mean, low, low_mean = (results["settings"][s.name]["methods"]["baseline"]
-                                          for s in ablations.QUESTIONS["centre"])
+    baseline = {s.name: results["settings"][s.name]["methods"]["baseline"] for s in ablations.QUESTIONS["centre"]}
     # the baseline flies the same days under every reward: only its fuel term changes
-    for row in (medium_mean, low, low_mean):
-        assert row["losses_of_separation"] == medium["losses_of_separation"]
-        assert row["terms_per_aircraft"]["delay"] == pytest.approx(medium["terms_per_aircraft"]["delay"])
+    for row in baseline.values():
+        assert row["losses_of_separation"] == baseline["medium"]["losses_of_separation"]
+        assert row["terms_per_aircraft"]["delay"] == pytest.approx(baseline["medium"]["terms_per_aircraft"]["delay"])
     # centred on the schedule, flying it costs no fuel; centred on the route's mean, its speed
-    # changes from stretch to stretch do, at the preset's own weight (low: 1/5 of medium)
-    fuel = {name: row["terms_per_aircraft"]["fuel"] for name, row in
-            zip(("medium", "medium_mean", "low", "low_mean"), (medium, medium_mean, low, low_mean))}
-    assert fuel["medium"] == fuel["low"] == 0 > fuel["medium_mean"]
-    assert fuel["low_mean"] == pytest.approx(fuel["medium_mean"] * REWARD_PRESETS["low"].fuel_per_mps2
-                                             / REWARD_PRESETS["medium"].fuel_per_mps2)
-    assert "### low, mean centre" in (tmp_path / "results.md").read_text()
+    # changes from stretch to stretch do, at the preset's own weight (low 1/5 of medium, high 4 times)
+    fuel = {name: row["terms_per_aircraft"]["fuel"] for name, row in baseline.items()}
+    assert fuel["medium"] == fuel["low"] == fuel["high"] == 0 > fuel["medium, mean centre"]
+    for preset in ("low", "high"):
+        scale = REWARD_PRESETS[preset].fuel_per_mps2 / REWARD_PRESETS["medium"].fuel_per_mps2
+        assert fuel[f"{preset}, mean centre"] == pytest.approx(fuel["medium, mean centre"] * scale)
+    assert "### high, mean centre" in (tmp_path / "results.md").read_text()
 
 
 @pytest.mark.slow  # about a minute each; the default suite must stay under 15 min on 2 cores

@@ -19,7 +19,8 @@ validation scenarios pick (as the kbsf recipe does).
   back? The same methods with ± 40 m/s.
 - ``centre``: does centring fuel on the scheduled speed of each stretch (ours) instead of
   the aircraft's average scheduled speed over its route (the paper's literal words,
-  ``fuel_centre="mean"``) change the table? The same methods under both, medium and low fuel.
+  ``fuel_centre="mean"``) change the table? The same methods under both, medium, low and
+  high fuel (high, where the mean centre charges the schedule's own speed changes most).
 
 Writes logs/ablations/results.json and results.md (one table per setting).
 """
@@ -71,9 +72,11 @@ class Setting:
 HIGH, DEAR, DEARER = (Setting(f"fuel {w:g}", (("fuel_per_mps2", w),)) for w in (-0.02, -0.04, -0.08))
 MEDIUM, LOW = Setting("medium"), Setting("low", "low")
 LOW_WIDE = Setting("low, band ± 40 m/s", "low", (("max_speed_offset_mps", 40.0),))
-MEDIUM_MEAN, LOW_MEAN = (Setting(f"{p}, mean centre", (p, ("fuel_centre", "mean"))) for p in ("medium", "low"))
+HIGH_PRESET = Setting("high", "high")  # today's "high", the same weights as DEAR
+MEDIUM_MEAN, LOW_MEAN, HIGH_MEAN = (Setting(f"{p}, mean centre", (p, ("fuel_centre", "mean")))
+                                    for p in ("medium", "low", "high"))
 QUESTIONS = {"width": [MEDIUM, LOW], "fuel": [HIGH, DEAR, DEARER], "band": [LOW, LOW_WIDE],
-             "centre": [MEDIUM, MEDIUM_MEAN, LOW, LOW_MEAN]}
+             "centre": [MEDIUM, MEDIUM_MEAN, LOW, LOW_MEAN, HIGH_PRESET, HIGH_MEAN]}
 
 
 @dataclass
