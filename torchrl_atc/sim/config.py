@@ -90,8 +90,9 @@ class RewardWeights:
     schedule costs no fuel, so the baseline is near optimal when fuel is dear, as the paper
     reports for "high"). "mean": the aircraft's average scheduled speed over its whole route,
     the literal reading of "centred at the average expected speed for each aircraft"; it
-    charges the schedule itself for its per-segment speed changes (wind, routing), which
-    then dominate the "high" preset."""
+    charges the schedule itself for its per-segment speed changes (wind, routing): on the
+    ELSA day 31.6 per aircraft for the baseline in "high", 5 % of its reward, which moves no
+    method's gain by more than a point (docs/results/fuel_centre/)."""
 
     def __post_init__(self):
         check_fields(self, {})
