@@ -20,7 +20,7 @@ import numpy as np
 from torchrl_atc.geodesy import EARTH_RADIUS_M
 from torchrl_atc.sim.kinematics import fly
 from torchrl_atc.sim import proximity
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, arc_m, norm
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, arc_m, levels_apart, norm
 
 MISS_CAP_M = 50_000.0
 """Choice: a predicted miss of more than 50 km (five separation minima) is reported as 50 km:
@@ -120,21 +120,16 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
     mine = i < n_a
     i, j = i[mine], j[mine]
-    if cfg.vertical_rule:  # levels are linear between samples: a pair apart at every sample never meets
-        lim = cfg.vertical_separation_m - VERTICAL_EPS_M
-        alt = traj.altitude_m
-
-        def meets(own, other):
-            dh = alt[other] - alt[own]
-            return ~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1))
-
-        near = meets(i, j)
+    if cfg.vertical_rule:  # a pair apart at every sample never meets
+        alt, vertical = traj.altitude_m, cfg.vertical_separation_m
+        apart = levels_apart(alt[i], alt[j], vertical)
         # the faster and slower trajectories have levels of their own where the agent climbs or
         # descends: a pair is dropped only if all three are apart
         climbs = ((alt[n:n + n_a] != alt[:n_a]) | (alt[n + n_a:] != alt[:n_a])).any(axis=1)
-        check = np.flatnonzero(~near & climbs[i])
-        near[check] = meets(n + i[check], j[check]) | meets(n + n_a + i[check], j[check])
-        i, j = i[near], j[near]
+        check = np.flatnonzero(apart & climbs[i])
+        apart[check] = (levels_apart(alt[n + i[check]], alt[j[check]], vertical)
+                        & levels_apart(alt[n + n_a + i[check]], alt[j[check]], vertical))
+        i, j = i[~apart], j[~apart]
     if len(i) == 0:
         return Prediction.nothing(n_a, horizon_s), window
 
@@ -144,24 +139,29 @@ def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tupl
     need[i], need[n + i], need[n + n_a + i], need[j] = True, True, True, True
     units = traj.sample_units(np.flatnonzero(need))  # [R, S+1, 3]
     slot = np.cumsum(need) - 1  # each needed row's place in units
+    def relative(own, other):  # [M, S+1, 3] other's positions less own's (m)
+        return (units[slot[other]] - units[slot[own]]) * EARTH_RADIUS_M
+
+    r = relative(i, j)  # keeping speed
     prune = len(i) >= PRUNE_FROM_PAIRS
     if prune:  # first the pairs whose passes keeping speed no speed step brings within the cap
-        bound = _pass_bound((units[slot[j]] - units[slot[i]]) * EARTH_RADIUS_M)
+        bound = _pass_bound(r)
         # in an interval, the faster or slower trajectory is no farther from the one keeping
         # speed than at either end (both are linear between samples); a metre for rounding
         drift = np.maximum(gap[:, :-1], gap[:, 1:]) + 1.0  # [n_a, S]
         maybe = (bound - drift[i] < MISS_CAP_M + 1.0).any(axis=1)
-        i, j = i[maybe], j[maybe]
+        i, j, r, bound = i[maybe], j[maybe], r[maybe], bound[maybe]
     m = len(i)
     a, b = np.concatenate((i, n + i, n + n_a + i)), np.concatenate((j, j, j))
-    r = (units[slot[b]] - units[slot[a]]) * EARTH_RADIUS_M  # [3m, S+1, 3] relative positions
+    r = np.concatenate((r, relative(n + i, j), relative(n + n_a + i, j)))  # [3m, S+1, 3]
     t = traj.t0_s[b, None] + sample_s * np.arange(substeps + 1)  # [3m, S+1]
     # measured only where they may pass within the cap: the others are capped alike
-    near = (_pass_bound(r) < MISS_CAP_M + 1.0).any(axis=1) if prune else np.ones(3 * m, dtype=bool)
+    near = slice(None)
+    if prune:
+        near = (np.concatenate((bound, _pass_bound(r[m:]))) < MISS_CAP_M + 1.0).any(axis=1)
     miss, when = np.full(3 * m, np.inf), np.full(3 * m, np.inf)
-    miss[near], when[near] = _closest(r[near] if prune else r, traj.altitude_m[a[near]],
-                                      (traj.start_s[a[near]], traj.end_s[a[near]]), traj.altitude_m[b[near]],
-                                      (traj.start_s[b[near]], traj.end_s[b[near]]), t[near],
+    miss[near], when[near] = _closest(r[near], traj.altitude_m[a[near]], (traj.start_s[a[near]], traj.end_s[a[near]]),
+                                      traj.altitude_m[b[near]], (traj.start_s[b[near]], traj.end_s[b[near]]), t[near],
                                       cfg.vertical_separation_m if cfg.vertical_rule else None)
     best = np.full(3 * n_a, MISS_CAP_M)
     np.minimum.at(best, np.repeat(np.arange(3) * n_a, m) + np.concatenate((i, i, i)), np.minimum(miss, MISS_CAP_M))

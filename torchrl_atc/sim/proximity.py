@@ -24,6 +24,15 @@ VERTICAL_EPS_M = 1e-6
 """Flight levels exactly 1000 ft apart count as separated despite floating-point rounding."""
 
 
+def levels_apart(alt_a: np.ndarray, alt_b: np.ndarray, vertical_separation_m: float) -> np.ndarray:
+    """[M] whether pairs with altitudes ``alt_a``, ``alt_b`` [M, S+1] (m, linear between
+    samples) are at least the vertical minimum apart, on the same side, at every sample: then
+    they are separated throughout, whatever the horizontal."""
+    dh = alt_b - alt_a
+    lim = vertical_separation_m - VERTICAL_EPS_M
+    return (dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1)
+
+
 def chord_m(arc_m: float) -> float:
     """Straight-line distance between two points an arc of ``arc_m`` metres apart."""
     return 2.0 * EARTH_RADIUS_M * np.sin(min(arc_m, np.pi * EARTH_RADIUS_M) / (2.0 * EARTH_RADIUS_M))

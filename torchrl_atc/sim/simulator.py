@@ -29,7 +29,7 @@ from torchrl_atc.sim.config import SimConfig
 from torchrl_atc.sim.kinematics import Trajectory, fly, speed_mps
 from torchrl_atc.sim.observations import Kinematic, Observation, observe
 from torchrl_atc.sim.prediction import predict
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, chord_m, norm, separation_lost
+from torchrl_atc.sim.proximity import ScenarioTree, chord_m, levels_apart, norm, separation_lost
 
 WAITING, ACTIVE, LEFT = 0, 1, 2
 
@@ -392,11 +392,7 @@ class Simulator:
         vertical = cfg.vertical_separation_m if cfg.vertical_rule else None
         lost = np.zeros(len(i), dtype=bool)
         if vertical is not None:
-            # altitudes are linear between samples: a pair on one side of the vertical
-            # minimum at every sample is separated throughout, whatever the horizontal
-            dh = tb.altitude_m[j] - ta.altitude_m[i]
-            lim = vertical - VERTICAL_EPS_M
-            maybe = np.flatnonzero(~((dh >= lim).all(axis=1) | (dh <= -lim).all(axis=1)))
+            maybe = np.flatnonzero(~levels_apart(ta.altitude_m[i], tb.altitude_m[j], vertical))
             i, j = i[maybe], j[maybe]
         else:
             maybe = slice(None)
