@@ -16,7 +16,7 @@ from torchrl_atc.cli.sim_cmd import config_from, scenario_shifts
 from torchrl_atc.data import data_dir, load_source
 from torchrl_atc.keys import GROUP, MASK, N_ACTIONS
 from torchrl_atc.sim import Simulator
-from torchrl_atc.sim.rollout import keep_schedule, rollout
+from torchrl_atc.sim.rollout import rollout
 
 
 def register(groups) -> None:
@@ -67,9 +67,9 @@ def register(groups) -> None:
     p.set_defaults(func=_kbsf)
 
 
-def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int, policy=keep_schedule):
-    rollout(sim, shifts, policy)  # warm-up: first-touch allocations, lazy imports
-    runs = [rollout(sim, shifts, policy) for _ in range(repeat)]
+def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int):
+    rollout(sim, shifts)  # warm-up: first-touch allocations, lazy imports
+    runs = [rollout(sim, shifts) for _ in range(repeat)]
     seconds = [r.seconds for r in runs]
     return runs[0], statistics.median(seconds), min(seconds)
 
