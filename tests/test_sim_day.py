@@ -186,12 +186,11 @@ def test_pruned_prediction_equals_the_full_measurement(elsa, monkeypatch):
     from torchrl_atc.sim import prediction
 
     shifts = ScenarioSet.of_split(elsa, "test").shifts_batch(np.arange(16))
-    measured = {}
+    measured, closest = {}, prediction._closest
 
     def fly(prune_from):
         monkeypatch.setattr(prediction, "PRUNE_FROM_PAIRS", prune_from)
         rows = []
-        closest = prediction._closest
         monkeypatch.setattr(prediction, "_closest", lambda r, *a: rows.append(len(r)) or closest(r, *a))
         sim, rng, local = Simulator(elsa), np.random.default_rng(3), []
         r = sim.reset(shifts)
