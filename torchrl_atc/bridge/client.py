@@ -24,6 +24,7 @@ import pynng
 
 from torchrl_atc.bridge import auth
 from torchrl_atc.bridge import protocol as P
+from torchrl_atc.bridge.shared_memory import ReplyReader
 from torchrl_atc.bridge.urls import ipc_path, listen_url
 
 
@@ -44,15 +45,22 @@ class SimClient:
         connect_timeout_s: how long the first exchange may wait for the server to come up.
         secret: the server's shared secret (default: :func:`~torchrl_atc.bridge.auth.load_secret`).
         owner: the token that lets :meth:`close` SHUTDOWN a server this client started.
+        shared_memory: ask that the session's replies come through shared memory
+            (:mod:`~torchrl_atc.bridge.shared_memory`); default: over ipc, where the server is
+            on this machine.
     """
 
     def __init__(self, url: str, *, timeout_s: float = 60.0, process: subprocess.Popen | None = None,
-                 connect_timeout_s: float | None = None, secret: str | None = None, owner: str | None = None):
+                 connect_timeout_s: float | None = None, secret: str | None = None, owner: str | None = None,
+                 shared_memory: bool | None = None):
         self.url, self.process, self.owner = url, process, owner
+        self.shared_memory = url.startswith("ipc://") if shared_memory is None else shared_memory
+        self._replies = ReplyReader()
         self.secret = secret if secret is not None else auth.load_secret()
         self.session: str | None = None
         self._private_dir: Path | None = None  # the directory spawn() made for the socket, removed on close
-        self.timings = {"requests": 0, "encode_s": 0.0, "socket_s": 0.0, "decode_s": 0.0, "server_s": 0.0}
+        self.timings = {"requests": 0, "shared_memory_replies": 0, "encode_s": 0.0, "socket_s": 0.0, "decode_s": 0.0,
+                        "server_s": 0.0}
         # no automatic resend: a slow STEP must not be applied twice
         self._sock = pynng.Req0(resend_time=-1, recv_max_size=2 * P.MAX_FRAME_BYTES)
         self._closed = False
@@ -71,7 +79,7 @@ class SimClient:
     # --------------------------------------------------------- session methods
     def configure(self, settings: dict) -> dict:
         """Open this client's session (or reconfigure it) and return its layout."""
-        meta = {"settings": settings} | ({"session": self.session} if self.session else {})
+        meta = {"settings": settings, "shared_memory": self.shared_memory} | ({"session": self.session} if self.session else {})
         layout = self.request(P.CONFIGURE, meta).meta
         self.session = layout["session"]
         return layout
@@ -95,12 +103,15 @@ class SimClient:
 
         The request carries the shared secret and, for a session's request, the session id.
         :attr:`timings` adds up where the time goes: encoding, the socket round trip
-        (which includes the server's work, ``server_s``) and decoding."""
+        (which includes the server's work, ``server_s``) and decoding (with the copy out of
+        shared memory, for a reply that came that way)."""
         meta = dict(meta or {})
         if self.secret is not None:
             meta["secret"] = self.secret
         if kind in P.SESSION_KINDS and self.session is not None:
             meta["session"] = self.session
+            if self._replies.mapped is not None:  # read: the server may unlink its name
+                meta["shared_memory_mapped"] = self._replies.mapped
         t0 = time.perf_counter()
         frame = P.encode(P.Message(kind, meta, arrays or {}))
         t1 = time.perf_counter()
@@ -114,6 +125,10 @@ class SimClient:
         t2 = time.perf_counter()
         reply = P.decode(bytearray(frame))  # a writable copy: arrays go on into torch
         t = self.timings
+        pointer = reply.meta.get("shared_memory") if reply.kind != P.ERROR else None
+        if pointer is not None:
+            reply = P.decode(self._replies.frame(pointer))
+            t["shared_memory_replies"] += 1
         t["requests"] += 1
         t["encode_s"] += t1 - t0
         t["socket_s"] += t2 - t1
@@ -173,6 +188,7 @@ class SimClient:
                 pass
         self.session = None
         self._sock.close()
+        self._replies.close()
         if self._private_dir is not None:
             shutil.rmtree(self._private_dir, ignore_errors=True)
 

@@ -31,6 +31,15 @@ SEED, RESET, STEP, LOOKAHEAD and CLOSE carry the CONFIGURE reply's ``session`` i
 meta: each client has its own session, and a session id is only known to its client. A
 server that has a shared secret (always, over tcp) takes no request whose meta lacks
 ``secret``.
+
+A client on the server's machine may add ``"shared_memory": true`` to a CONFIGURE's meta.
+The replies of that session that carry arrays may then come as a *pointer frame*: the
+reply's kind, no arrays, and meta ``{"shared_memory": {"name": SEGMENT, "bytes": N}}``; the
+reply's own frame (the format above) is the first N bytes of the POSIX shared memory
+segment SEGMENT, valid until the client's next request, which names the segment it has mapped
+in meta ``shared_memory_mapped`` (:mod:`torchrl_atc.bridge.shared_memory`).
+A server that cannot make a segment answers inline; a server that does not know the field
+ignores it, so both sides stay compatible within version 2.
 """
 
 from __future__ import annotations
@@ -126,6 +135,14 @@ class Message:
 
 def encode(msg: Message) -> bytes:
     """The frame of ``msg`` (arrays are converted to little-endian, C order)."""
+    parts, _ = frame_parts(msg)
+    return b"".join(parts)
+
+
+def frame_parts(msg: Message) -> tuple[list, int]:
+    """The pieces of ``msg``'s frame, in order, and its size in bytes: what :func:`encode`
+    joins, or what :class:`~torchrl_atc.bridge.shared_memory.ReplyArena` writes into shared
+    memory. An array's piece is a byte view of it, not a copy."""
     meta = json.dumps(msg.meta, separators=(",", ":")).encode()
     if len(meta) > MAX_META_BYTES:
         raise ProtocolError(f"meta of {len(meta)} bytes exceeds {MAX_META_BYTES}")
@@ -140,16 +157,16 @@ def encode(msg: Message) -> bytes:
             raise ProtocolError(f"array {name!r} has unsupported dtype {a.dtype}")
         if a.ndim > MAX_NDIM:
             raise ProtocolError(f"array {name!r} has {a.ndim} dimensions, more than {MAX_NDIM}")
-        data = np.ascontiguousarray(a, dtype=dtype).tobytes()
+        data = np.ascontiguousarray(a, dtype=dtype).reshape(-1).view(np.uint8)
         name_b = name.encode()
         head = _ARRAY_HEAD.pack(len(name_b), _DTYPE_CODE[dtype], a.ndim) + struct.pack(f"<{a.ndim}Q", *a.shape) + name_b
         size += len(head)
         pad = -size % 8
         parts += [head, b"\0" * pad, data]
-        size += pad + len(data)
+        size += pad + data.nbytes
     if size > MAX_FRAME_BYTES:
         raise ProtocolError(f"frame of {size} bytes exceeds {MAX_FRAME_BYTES}")
-    return b"".join(parts)
+    return parts, size
 
 
 def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYTES) -> Message:

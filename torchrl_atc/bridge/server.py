@@ -31,6 +31,7 @@ import pynng
 
 from torchrl_atc.bridge import auth
 from torchrl_atc.bridge import protocol as P
+from torchrl_atc.bridge.shared_memory import ReplyArena
 from torchrl_atc.bridge.urls import ipc_path, listen_url
 from torchrl_atc.data.paths import data_dir
 from torchrl_atc.sim.session import Session
@@ -70,10 +71,30 @@ class ServerFullError(RuntimeError):
 
 
 class _Open:
-    """A session in the table: the session, its lock (one request at a time) and its last use."""
+    """A session in the table: the session, its lock (one request at a time), its last use
+    and, when its client asked for it, the shared memory its replies go through."""
 
-    def __init__(self, session: Session):
+    def __init__(self, session: Session, shared_memory: bool = False):
         self.session, self.lock, self.last_used = session, threading.Lock(), time.monotonic()
+        self.arena = ReplyArena() if shared_memory else None
+
+    def reply(self, msg: P.Message, mapped=None) -> bytes:
+        """The frame answering with ``msg``: a pointer to it in shared memory where the client
+        asked for that and ``msg`` carries arrays (inline if no segment can be made);
+        ``mapped``: the segment the request says its client has mapped."""
+        if self.arena is not None and msg.arrays:
+            try:
+                return self.arena.pointer_frame(msg, mapped if isinstance(mapped, str) else None)
+            except OSError:  # no /dev/shm, or it is full: this reply, and later ones, inline
+                self.arena.release()
+                self.arena = None
+        return P.encode(msg)
+
+    def end(self) -> None:
+        """Free what the session holds outside Python's memory (its shared memory)."""
+        with self.lock:  # not while a request writes into it
+            if self.arena is not None:
+                self.arena.release()
 
 
 class Server:
@@ -116,7 +137,8 @@ class Server:
                                           "(stop a server you started by hand with a signal)")
                 return P.encode(P.Message(P.SHUTDOWN | P.REPLY)), True
             elif kind == P.CONFIGURE:
-                meta = self.configure(msg.meta.get("session"), msg.meta.get("settings", {}))
+                meta = self.configure(msg.meta.get("session"), msg.meta.get("settings", {}),
+                                      shared_memory=msg.meta.get("shared_memory") is True)
             elif kind in P.SESSION_KINDS:
                 sid = msg.meta.get("session")
                 if kind == P.CLOSE:
@@ -130,6 +152,9 @@ class Server:
                             state = entry.session.describe()
                             raise
                         entry.last_used = time.monotonic()
+                        meta["handle_s"] = time.perf_counter() - start
+                        return entry.reply(P.Message(kind | P.REPLY, meta, arrays),
+                                           msg.meta.get("shared_memory_mapped")), False
             else:
                 raise P.ProtocolError(f"a server does not take {msg.name} requests")
             meta["handle_s"] = time.perf_counter() - start  # lets clients split server from transport time
@@ -148,8 +173,10 @@ class Server:
                 "sessions": n_open, "max_sessions": lim.max_sessions, "memory_bytes": used,
                 "max_memory_bytes": lim.max_memory_bytes, "idle_timeout_s": lim.idle_timeout_s}
 
-    def configure(self, sid, settings) -> dict:
-        """Open a session (``sid`` None) or reconfigure ``sid``; refused beyond the limits."""
+    def configure(self, sid, settings, shared_memory: bool = False) -> dict:
+        """Open a session (``sid`` None) or reconfigure ``sid``; refused beyond the limits.
+        ``shared_memory``: a new session's replies go through shared memory (its client is on
+        this machine)."""
         with self._configuring:
             entry = None if sid is None else self._lookup(sid)
             with self._table:
@@ -163,7 +190,7 @@ class Server:
                 layout = session.configure(settings)
                 sid = auth.new_token()
                 with self._table:
-                    self._sessions[sid] = _Open(session)
+                    self._sessions[sid] = _Open(session, shared_memory)
             else:
                 with entry.lock:
                     entry.session.max_bytes = budget
@@ -174,8 +201,11 @@ class Server:
     def close(self, sid, why: str = "closed by its client") -> None:
         """End session ``sid`` (its memory is freed once no request holds it)."""
         with self._table:
-            if self._sessions.pop(self._known(sid), None) is not None:
+            entry = self._sessions.pop(self._known(sid), None)
+            if entry is not None:
                 self._remember(sid, why)
+        if entry is not None:
+            entry.end()
 
     def expire(self, now: float | None = None) -> list[str]:
         """Close the sessions idle longer than the limit (not those serving a request)."""
@@ -185,10 +215,20 @@ class Server:
         now = time.monotonic() if now is None else now
         with self._table:
             stale = [sid for sid, e in self._sessions.items() if now - e.last_used > timeout and not e.lock.locked()]
+            ended = [self._sessions.pop(sid) for sid in stale]
             for sid in stale:
-                del self._sessions[sid]
                 self._remember(sid, f"expired after {timeout:g} s without a request")
+        for entry in ended:
+            entry.end()
         return stale
+
+    def end_all(self) -> None:
+        """End every session (the server is stopping)."""
+        with self._table:
+            ended = list(self._sessions.values())
+            self._sessions.clear()
+        for entry in ended:
+            entry.end()
 
     # ----------------------------------------------------------------- internals
     @staticmethod
@@ -270,6 +310,7 @@ def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | No
         sock.close()  # wakes every worker blocked in recv with Closed
         for worker in workers:
             worker.join(timeout=1.0)
+        server.end_all()  # unlinks the sessions' shared memory
         if sock_path is not None and os.path.exists(sock_path):
             os.unlink(sock_path)
         if private_dir:
