@@ -4,7 +4,7 @@ prints JSON.
 The same in-process session flies the same day (seeded random actions) with nothing between
 its steps, with a HELLO round trip to a spawned server between them (what a server sees:
 it waits while its client works), and with a short sleep instead. Only the steps are timed;
-the days alternate, and the ratios are medians of the per-round ratios to the first. Not a
+the days alternate (in an order that turns each round), and the ratios are medians of the per-round ratios to the first. Not a
 ``torchrl-atc bench`` command: it measures the machine, not the project (benchmarks/README.md).
 """
 
@@ -49,9 +49,10 @@ gaps = {"nothing": lambda: None, "hello_round_trip": lambda: server.request(P.HE
         "sleep": lambda: time.sleep(args.sleep_ms / 1000)}
 seconds = {name: [] for name in gaps}
 try:
-    for _ in range(args.rounds + 1):
-        for name, between in gaps.items():
-            seconds[name].append(day(between))
+    for round_ in range(args.rounds + 1):  # the order turns each round: no kind always runs first
+        names = list(gaps)[round_ % len(gaps):] + list(gaps)[:round_ % len(gaps)]
+        for name in names:
+            seconds[name].append(day(gaps[name]))
 finally:
     server.close()
 first = np.array(seconds["nothing"][1:])

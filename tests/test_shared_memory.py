@@ -1,9 +1,12 @@
 """Replies through shared memory (``torchrl_atc.bridge.shared_memory``): the same arrays as
-in-process, private copies, a name in /dev/shm for one step only, and inline replies where
-no segment can be made."""
+in-process, private copies, a name in /dev/shm only until the client's next request, inline
+replies wherever a segment cannot be made or mapped, and nothing left behind."""
 
 import os
 import signal
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +14,8 @@ import pytest
 
 from torchrl_atc.bridge import protocol as P
 from torchrl_atc.bridge import shared_memory
-from torchrl_atc.bridge.client import spawn
-from torchrl_atc.bridge.server import Server
+from torchrl_atc.bridge.client import SimClient, spawn
+from torchrl_atc.bridge.server import Server, _Open
 from torchrl_atc.bridge.shared_memory import ReplyArena, ReplyReader
 from torchrl_atc.sim.session import Session
 
@@ -27,21 +30,25 @@ def settings(synthetic_day):
     return {"source": synthetic_day, "split": "test", "batch": 2, "scenarios": [0, 1]}
 
 
+def segments() -> set[str]:
+    return {p.name for p in SHM.glob("psm_*")}
+
+
 def test_spawned_replies_come_through_shared_memory_and_equal_the_sessions(settings):
     local, remote = Session(), spawn(timeout_s=60.0)
     try:
         local.configure(settings)
         remote.configure(settings)
-        assert remote.shared_memory
-        pairs = [(local.reset(), remote.reset())]
         name = remote._replies.mapped
-        assert name is not None and (SHM / name).exists()  # named until the next request says it is mapped
+        assert remote.shared_memory and name is not None and (SHM / name).exists()
+        pairs = [(local.reset(), remote.reset())]
+        assert not (SHM / name).exists(), "the segment's name outlived the request that confirmed it"
         rng = np.random.default_rng(0)
         for _ in range(12):
             action = rng.integers(0, 3, (2, local.n_slots)).astype(np.int8)
             pairs.append((local.step(action), remote.step(action)))
-        assert not (SHM / name).exists(), "the segment's name outlived the step after it was made"
-        assert remote._replies.mapped == name  # still mapped, no growth for a small day
+        pairs.append((local.lookahead(), remote.lookahead()))
+        assert remote._replies.mapped == name  # no growth for a small day
         for step, (mine, theirs) in enumerate(pairs):  # every reply intact: later ones wrote into the segment too
             assert mine.keys() == theirs.keys()
             for key in mine:
@@ -52,64 +59,153 @@ def test_spawned_replies_come_through_shared_memory_and_equal_the_sessions(setti
         remote.close()
 
 
-def test_a_client_that_does_not_ask_gets_every_reply_inline(settings):
+def test_tcp_clients_and_clients_told_not_to_get_every_reply_inline(settings, standalone_server, monkeypatch):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    secret = "a-secret-of-the-tests-0123456789"
+    url, _ = standalone_server(f"tcp://127.0.0.1:{port}", env=dict(os.environ, TORCHRL_ATC_SECRET=secret))
+    monkeypatch.setenv("TORCHRL_ATC_SHARED_MEMORY", "0")
+    for client in (SimClient(url, secret=secret, connect_timeout_s=60.0), spawn(timeout_s=60.0)):
+        try:
+            assert not client.shared_memory
+            client.configure(settings)
+            client.step(np.ones_like(client.reset()["mask"], dtype=np.int8))
+            assert client.timings["shared_memory_replies"] == 0 and client._replies.mapped is None
+        finally:
+            client.close()
+
+
+def test_a_segment_grows_for_a_bigger_frame_and_no_old_name_stays():
+    before = segments()
+    arena, reader = ReplyArena(), ReplyReader()
+    try:
+        reader.attach(arena.name)
+        first = arena.name
+        arena.acknowledge(reader.mapped)
+        assert arena.confirmed and not (SHM / first).exists()
+        small = P.Message(P.STEP | P.REPLY, {"handle_s": 0.1}, {"x": np.arange(10, dtype=np.float32)})
+        big = P.Message(P.STEP | P.REPLY, {}, {"x": np.arange(2**19, dtype=np.float64)})  # 4 MiB > the first segment
+        pointer = P.decode(arena.pointer_frame(small))
+        assert pointer.arrays == {} and pointer.kind == P.STEP | P.REPLY
+        got = P.decode(reader.frame(pointer.meta["shared_memory"]))
+        assert got.meta == small.meta and np.array_equal(got.arrays["x"], small.arrays["x"])
+        pointer = P.decode(arena.pointer_frame(big))
+        assert pointer.meta["shared_memory"]["name"] != first
+        assert np.array_equal(P.decode(reader.frame(pointer.meta["shared_memory"])).arrays["x"], big.arrays["x"])
+        assert (SHM / reader.mapped).exists()  # until the next request names it
+        with pytest.raises(P.ProtocolError, match="does not fit"):
+            reader.frame({"name": reader.mapped, "bytes": 2**40})
+    finally:
+        arena.end()
+        arena.close()
+        reader.close()
+    unconfirmed = ReplyArena()  # grows while its first name is still there: that name goes too
+    unconfirmed.pointer_frame(P.Message(P.STEP | P.REPLY, {}, {"x": np.zeros(2**19)}))
+    unconfirmed.end()
+    unconfirmed.close()
+    assert segments() <= before
+
+
+@pytest.mark.parametrize("pointer, error", [
+    ({"name": "psm_no_such_segment", "bytes": 8}, "does not exist on this machine"),
+    ({"bytes": 8}, "segment name is 1-200 letters"),
+    ({"name": 12, "bytes": 8}, "segment name is 1-200 letters"),
+    ({"name": "../etc", "bytes": 8}, "segment name is 1-200 letters"),
+    ({"name": "psm_x", "bytes": float("inf")}, "whole byte count"),
+    ({"name": "psm_x", "bytes": True}, "whole byte count"),
+    (["psm_x", 8], "whole byte count"),
+])
+def test_a_malformed_pointer_is_a_protocol_error(pointer, error):
+    with pytest.raises(P.ProtocolError, match=error):
+        ReplyReader().frame(pointer)
+
+
+def test_a_client_that_did_not_ask_refuses_a_pointer_frame(settings):
     remote = spawn(timeout_s=60.0)
     try:
         remote.shared_memory = False
         remote.configure(settings)
-        remote.reset()
-        remote.step(np.ones((2, remote.reset()["mask"].shape[1]), dtype=np.int8))
-        assert remote.timings["shared_memory_replies"] == 0 and remote._replies.mapped is None
+        real = remote._sock.recv
+
+        def pointer_instead(*args, **kwargs):
+            real(*args, **kwargs)
+            return P.encode(P.Message(P.RESET | P.REPLY, {"shared_memory": {"name": "psm_x", "bytes": 8}}))
+
+        remote._sock.recv = pointer_instead
+        with pytest.raises(P.ProtocolError, match="did not set up"):
+            remote.reset()
     finally:
+        remote._sock.recv = real
         remote.close()
 
 
-def test_a_segment_grows_for_a_bigger_frame_and_the_old_name_goes():
-    arena, reader = ReplyArena(), ReplyReader()
-    try:
-        small = P.Message(P.STEP | P.REPLY, {"handle_s": 0.1}, {"x": np.arange(10, dtype=np.float32)})
-        big = P.Message(P.STEP | P.REPLY, {}, {"x": np.arange(2**19, dtype=np.float64)})  # 4 MiB > the first segment
-        first = P.decode(arena.pointer_frame(small))
-        assert first.arrays == {} and first.kind == P.STEP | P.REPLY
-        got = P.decode(reader.frame(first.meta["shared_memory"]))
-        assert got.meta == small.meta and np.array_equal(got.arrays["x"], small.arrays["x"])
-        old = reader.mapped
-        second = P.decode(arena.pointer_frame(big, mapped=old))
-        assert not (SHM / old).exists()
-        assert second.meta["shared_memory"]["name"] != old
-        assert np.array_equal(P.decode(reader.frame(second.meta["shared_memory"])).arrays["x"], big.arrays["x"])
-        assert (SHM / reader.mapped).exists()
-        with pytest.raises(P.ProtocolError, match="does not fit"):
-            reader.frame({"name": reader.mapped, "bytes": 2**40})
-    finally:
-        arena.release()
-        reader.close()
-    with pytest.raises(P.ProtocolError, match="does not exist on this machine"):
-        ReplyReader().frame({"name": "psm_no_such_segment", "bytes": 8})
-    with pytest.raises(P.ProtocolError, match="needs a name and a byte count"):
-        ReplyReader().frame({"bytes": 8})
-
-
-def test_a_server_that_cannot_make_a_segment_answers_inline(settings, monkeypatch):
-    def no_shm(*args, **kwargs):
+def test_where_no_segment_can_be_made_or_grown_replies_are_inline(settings, monkeypatch):
+    def full(*args):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(shared_memory, "SharedMemory", no_shm)
     server = Server()
     configure = P.encode(P.Message(P.CONFIGURE, {"settings": settings, "shared_memory": True}))
-    layout = P.decode(server.handle(configure)[0]).meta
-    for _ in range(2):
-        reply = P.decode(server.handle(P.encode(P.Message(P.RESET, {"session": layout["session"]})))[0])
-        assert reply.kind == P.RESET | P.REPLY and "shared_memory" not in reply.meta and "mask" in reply.arrays
+    with monkeypatch.context() as m:
+        m.setattr(shared_memory.os, "posix_fallocate", full)
+        layout = P.decode(server.handle(configure)[0]).meta
+    assert "shared_memory_segment" not in layout
+    reply = P.decode(server.handle(P.encode(P.Message(P.RESET, {"session": layout["session"]})))[0])
+    assert reply.kind == P.RESET | P.REPLY and "mask" in reply.arrays
     server.end_all()
+
+    entry = _Open(None, shared_memory=True)  # a segment, confirmed; then a frame too big for it on a full /dev/shm
+    entry.acknowledge(entry.arena.name)
+    monkeypatch.setattr(shared_memory.os, "posix_fallocate", full)
+    big = P.Message(P.STEP | P.REPLY, {}, {"x": np.zeros(2**19)})
+    assert P.decode(entry.reply(big)).arrays["x"].shape == (2**19,)
+    assert entry.arena is None  # inline from now on
+    entry.end()
+
+
+def test_a_name_removed_from_outside_breaks_nothing(settings):
+    server, reader = Server(), ReplyReader()
+    configure = P.encode(P.Message(P.CONFIGURE, {"settings": settings, "shared_memory": True}))
+    layout = P.decode(server.handle(configure)[0]).meta
+    reader.attach(layout["shared_memory_segment"])
+    os.unlink(SHM / layout["shared_memory_segment"])  # a /dev/shm cleaner, systemd-logind's RemoveIPC
+    request = {"session": layout["session"], "shared_memory_mapped": reader.mapped}
+    for _ in range(2):
+        pointer = P.decode(server.handle(P.encode(P.Message(P.RESET, request)))[0])
+        assert "mask" in P.decode(reader.frame(pointer.meta["shared_memory"])).arrays
+    server.limits = type(server.limits)(idle_timeout_s=1e-9)
+    assert server.expire() == [layout["session"]]
+    server.end_all()
+    reader.close()
+
+
+LIFECYCLE = """
+import sys, numpy as np
+from pathlib import Path
+from torchrl_atc.bridge import spawn
+for reset in (False, True):
+    client = spawn(timeout_s=60.0)
+    client.configure({{"source": {day!r}, "split": "test", "batch": 1}})
+    name = client._replies.mapped
+    if reset:
+        client.reset()
+    client.close()
+    assert not (Path("/dev/shm") / name).exists(), name
+"""
+
+
+def test_closing_leaves_no_segment_and_nothing_on_stderr(synthetic_day):
+    done = subprocess.run([sys.executable, "-c", LIFECYCLE.format(day=synthetic_day)], stdin=subprocess.DEVNULL,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stderr == "", done.stderr[-2000:]
 
 
 def test_a_killed_server_leaves_no_segment(settings):
-    """Killed in the one step where its segment is still named: its resource tracker unlinks it."""
+    """Killed while its segment is still named (before the client's first request after
+    CONFIGURE): its resource tracker unlinks it."""
     remote = spawn(timeout_s=60.0)
     try:
         remote.configure(settings)
-        remote.reset()
         name = remote._replies.mapped
         assert (SHM / name).exists()
         os.kill(remote.process.pid, signal.SIGKILL)

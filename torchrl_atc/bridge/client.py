@@ -28,6 +28,10 @@ from torchrl_atc.bridge.shared_memory import ReplyReader
 from torchrl_atc.bridge.urls import ipc_path, listen_url
 
 
+SHARED_MEMORY_ENV = "TORCHRL_ATC_SHARED_MEMORY"
+"""``0``: no client asks for replies through shared memory (every ipc client does by default)."""
+
+
 class ServerUnavailable(RuntimeError):
     """The simulator server did not answer in time (dead, hung or never started)."""
 
@@ -47,14 +51,17 @@ class SimClient:
         owner: the token that lets :meth:`close` SHUTDOWN a server this client started.
         shared_memory: ask that the session's replies come through shared memory
             (:mod:`~torchrl_atc.bridge.shared_memory`); default: over ipc, where the server is
-            on this machine.
+            on this machine, unless ``$TORCHRL_ATC_SHARED_MEMORY`` is ``0``. Replies stay inline
+            where the server's segment cannot be mapped here.
     """
 
     def __init__(self, url: str, *, timeout_s: float = 60.0, process: subprocess.Popen | None = None,
                  connect_timeout_s: float | None = None, secret: str | None = None, owner: str | None = None,
                  shared_memory: bool | None = None):
         self.url, self.process, self.owner = url, process, owner
-        self.shared_memory = url.startswith("ipc://") if shared_memory is None else shared_memory
+        if shared_memory is None:
+            shared_memory = url.startswith("ipc://") and os.environ.get(SHARED_MEMORY_ENV, "1") != "0"
+        self.shared_memory = shared_memory
         self._replies = ReplyReader()
         self.secret = secret if secret is not None else auth.load_secret()
         self.session: str | None = None
@@ -82,6 +89,11 @@ class SimClient:
         meta = {"settings": settings, "shared_memory": self.shared_memory} | ({"session": self.session} if self.session else {})
         layout = self.request(P.CONFIGURE, meta).meta
         self.session = layout["session"]
+        if self.shared_memory and "shared_memory_segment" in layout:
+            try:
+                self._replies.attach(layout.pop("shared_memory_segment"))  # the next request confirms it
+            except P.ProtocolError:  # not this machine's /dev/shm (another container): replies stay inline
+                pass
         return layout
 
     def seed(self, seed: int) -> None:
@@ -127,6 +139,8 @@ class SimClient:
         t = self.timings
         pointer = reply.meta.get("shared_memory") if reply.kind != P.ERROR else None
         if pointer is not None:
+            if self._replies.mapped is None:
+                raise P.ProtocolError(f"a {reply.name} came through shared memory, which this client did not set up")
             reply = P.decode(self._replies.frame(pointer))
             t["shared_memory_replies"] += 1
         t["requests"] += 1

@@ -32,14 +32,16 @@ meta: each client has its own session, and a session id is only known to its cli
 server that has a shared secret (always, over tcp) takes no request whose meta lacks
 ``secret``.
 
-A client on the server's machine may add ``"shared_memory": true`` to a CONFIGURE's meta.
-The replies of that session that carry arrays may then come as a *pointer frame*: the
-reply's kind, no arrays, and meta ``{"shared_memory": {"name": SEGMENT, "bytes": N}}``; the
-reply's own frame (the format above) is the first N bytes of the POSIX shared memory
-segment SEGMENT, valid until the client's next request, which names the segment it has mapped
-in meta ``shared_memory_mapped`` (:mod:`torchrl_atc.bridge.shared_memory`).
-A server that cannot make a segment answers inline; a server that does not know the field
-ignores it, so both sides stay compatible within version 2.
+A client on the server's machine may add ``"shared_memory": true`` to a CONFIGURE's meta;
+a server that can make a POSIX shared memory segment for the session names it in the reply
+(``"shared_memory_segment"``). Every later request of the client names the segment it has
+mapped (meta ``shared_memory_mapped``); once that is the session's, replies that carry arrays
+may come as a *pointer frame*: the reply's kind, no arrays, and meta ``{"shared_memory":
+{"name": SEGMENT, "bytes": N}}``, the reply's own frame (the format above) being the first N
+bytes of SEGMENT, valid until the client's next request (:mod:`torchrl_atc.bridge.shared_memory`).
+A client that cannot map the segment, or a server that cannot make one, keeps every reply
+inline; a server that does not know the field ignores it, so both sides stay compatible
+within version 2.
 """
 
 from __future__ import annotations

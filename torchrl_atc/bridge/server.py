@@ -72,29 +72,50 @@ class ServerFullError(RuntimeError):
 
 class _Open:
     """A session in the table: the session, its lock (one request at a time), its last use
-    and, when its client asked for it, the shared memory its replies go through."""
+    and, when its client asked for it and a segment could be made, the shared memory its
+    replies go through once the client has mapped it."""
 
     def __init__(self, session: Session, shared_memory: bool = False):
         self.session, self.lock, self.last_used = session, threading.Lock(), time.monotonic()
-        self.arena = ReplyArena() if shared_memory else None
-
-    def reply(self, msg: P.Message, mapped=None) -> bytes:
-        """The frame answering with ``msg``: a pointer to it in shared memory where the client
-        asked for that and ``msg`` carries arrays (inline if no segment can be made);
-        ``mapped``: the segment the request says its client has mapped."""
-        if self.arena is not None and msg.arrays:
+        self.arena = None
+        if shared_memory:
             try:
-                return self.arena.pointer_frame(msg, mapped if isinstance(mapped, str) else None)
-            except OSError:  # no /dev/shm, or it is full: this reply, and later ones, inline
-                self.arena.release()
+                self.arena = ReplyArena()
+            except OSError:  # no /dev/shm, or a full one: inline
+                pass
+
+    def acknowledge(self, mapped) -> None:
+        """A request of the client names the segment it has mapped (held under :attr:`lock`)."""
+        if self.arena is not None:
+            self.arena.acknowledge(mapped)
+
+    def reply(self, msg: P.Message) -> bytes:
+        """The frame answering with ``msg`` (under :attr:`lock`): a pointer to it in shared
+        memory once the client has mapped the segment and where ``msg`` carries arrays,
+        inline otherwise, and inline for good if a bigger segment cannot be made."""
+        arena = self.arena
+        if arena is not None and arena.confirmed and msg.arrays:
+            try:
+                return arena.pointer_frame(msg)
+            except OSError:
                 self.arena = None
+                arena.end()
+                arena.close()
         return P.encode(msg)
 
     def end(self) -> None:
-        """Free what the session holds outside Python's memory (its shared memory)."""
-        with self.lock:  # not while a request writes into it
-            if self.arena is not None:
-                self.arena.release()
+        """Free what the session holds outside Python's memory: its segment's name at once
+        (even while a request runs: that one answers inline if it must grow), its mapping once
+        no request writes into it (left to the process's exit if one is stuck)."""
+        arena, self.arena = self.arena, None
+        if arena is None:
+            return
+        arena.end()
+        if self.lock.acquire(timeout=1.0):
+            try:
+                arena.close()
+            finally:
+                self.lock.release()
 
 
 class Server:
@@ -146,6 +167,7 @@ class Server:
                 else:
                     entry = self._lookup(sid)
                     with entry.lock:
+                        entry.acknowledge(msg.meta.get("shared_memory_mapped"))
                         try:
                             arrays = self._session_request(entry.session, msg)
                         except Exception:
@@ -153,8 +175,7 @@ class Server:
                             raise
                         entry.last_used = time.monotonic()
                         meta["handle_s"] = time.perf_counter() - start
-                        return entry.reply(P.Message(kind | P.REPLY, meta, arrays),
-                                           msg.meta.get("shared_memory_mapped")), False
+                        return entry.reply(P.Message(kind | P.REPLY, meta, arrays)), False
             else:
                 raise P.ProtocolError(f"a server does not take {msg.name} requests")
             meta["handle_s"] = time.perf_counter() - start  # lets clients split server from transport time
@@ -175,8 +196,9 @@ class Server:
 
     def configure(self, sid, settings, shared_memory: bool = False) -> dict:
         """Open a session (``sid`` None) or reconfigure ``sid``; refused beyond the limits.
-        ``shared_memory``: a new session's replies go through shared memory (its client is on
-        this machine)."""
+        ``shared_memory``: a new session's replies may go through shared memory (its client is
+        on this machine): the reply names the segment to map
+        (:mod:`~torchrl_atc.bridge.shared_memory`)."""
         with self._configuring:
             entry = None if sid is None else self._lookup(sid)
             with self._table:
@@ -188,15 +210,16 @@ class Server:
             if entry is None:
                 session = Session(self.roots, max_bytes=budget, max_reply_bytes=self.limits.max_frame_bytes)
                 layout = session.configure(settings)
-                sid = auth.new_token()
+                sid, entry = auth.new_token(), _Open(session, shared_memory)
                 with self._table:
-                    self._sessions[sid] = _Open(session, shared_memory)
+                    self._sessions[sid] = entry
             else:
                 with entry.lock:
                     entry.session.max_bytes = budget
                     layout = entry.session.configure(settings)
                     entry.last_used = time.monotonic()
-        return layout | {"session": sid}
+        segment = {} if entry.arena is None else {"shared_memory_segment": entry.arena.name}
+        return layout | {"session": sid} | segment
 
     def close(self, sid, why: str = "closed by its client") -> None:
         """End session ``sid`` (its memory is freed once no request holds it)."""
@@ -205,7 +228,7 @@ class Server:
             if entry is not None:
                 self._remember(sid, why)
         if entry is not None:
-            entry.end()
+            _end(entry)
 
     def expire(self, now: float | None = None) -> list[str]:
         """Close the sessions idle longer than the limit (not those serving a request)."""
@@ -219,7 +242,7 @@ class Server:
             for sid in stale:
                 self._remember(sid, f"expired after {timeout:g} s without a request")
         for entry in ended:
-            entry.end()
+            _end(entry)
         return stale
 
     def end_all(self) -> None:
@@ -228,7 +251,7 @@ class Server:
             ended = list(self._sessions.values())
             self._sessions.clear()
         for entry in ended:
-            entry.end()
+            _end(entry)
 
     # ----------------------------------------------------------------- internals
     @staticmethod
@@ -270,6 +293,15 @@ class Server:
         self._ended[sid] = why
         while len(self._ended) > 4096:
             self._ended.popitem(last=False)
+
+
+def _end(entry: _Open) -> None:
+    """End one session's resources; a failure there is printed, never raised: the server and
+    the other sessions go on (or go on shutting down)."""
+    try:
+        entry.end()
+    except Exception as exc:
+        print(f"torchrl-atc simulator: ending a session failed: {type(exc).__name__}: {exc}", file=sys.stderr)
 
 
 def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | None = None,

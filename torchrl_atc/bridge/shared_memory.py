@@ -1,55 +1,77 @@
 """Replies through shared memory, for a client on the server's own machine (ipc).
 
-A STEP reply of 16 ELSA scenarios is about 1 MB, one of all of Europe 0.6 MB. Through NNG's
-ipc transport such a message costs 1.8-3 ms (measured: an echo server with 1 MB replies, 2 ms of
-work a request, on the 2-core development machine), more than the TorchRL layer of the step
-does: the socket's buffer takes a fraction of it at a time, and every fraction wakes NNG's
-threads on both sides. So a client whose server shares its machine asks, in CONFIGURE, for
-its session's replies by shared memory. The server then writes each reply frame that
-carries arrays, the very frame it would send (:func:`~torchrl_atc.bridge.protocol.encode`'s
-layout), into a POSIX shared memory segment of that session, and sends over NNG a small frame
-of the same kind whose meta says where: ``{"shared_memory": {"name": ..., "bytes": n}}``.
-The client copies the frame out of the segment (one memcpy) and decodes it as if it had
-come over the socket. The next request is only sent after that copy, and the server only
-writes during a request, so one segment per session is enough.
+A STEP reply of 16 ELSA scenarios is 0.52 MB, one of all of Europe 0.32 MB. Through NNG's ipc
+transport a message that size costs 1-3 ms (an echo server with 1 MB replies and 2 ms of work
+a request paid 1.8 ms a round trip on the 2-core development machine, 0.4 ms for 60 KB): the
+socket's buffer takes a piece of it at a time, and every piece wakes NNG's threads on both
+sides. So a client whose server shares its machine asks, in CONFIGURE, for its session's
+replies by shared memory:
 
-A segment grows (a new one, with a new name) when a frame does not fit; errors always travel
-inline. **A segment's name lives one step:** every later request of the client says which
-segment it has mapped (meta ``shared_memory_mapped``), and the server then unlinks that name,
-both sides keeping their mappings. So nothing is left in ``/dev/shm`` whichever process is
-killed, except in the one step after a segment is made; for that step the server's
-``multiprocessing`` resource tracker unlinks it if the server dies, and the server unlinks
-what is still named when a session ends or it exits. Segments come from the standard library
+1. The server makes the session's POSIX shared memory segment and names it in the CONFIGURE
+   reply (``"shared_memory_segment": NAME``). The client maps it; where it cannot (another machine's
+   or container's ``/dev/shm``), it says nothing and every reply stays inline.
+2. Every later request of the client says which segment it has mapped (meta
+   ``shared_memory_mapped``). The first one that names the session's segment confirms it:
+   the server unlinks the name at once (both sides keep their mappings) and from then on
+   writes each reply frame that carries arrays, the very frame it would send
+   (:func:`~torchrl_atc.bridge.protocol.encode`'s layout), into the segment, sending over NNG a
+   small frame of the same kind whose meta says where: ``{"shared_memory": {"name": NAME,
+   "bytes": N}}``.
+3. The client copies the frame out of the segment (one memcpy) and decodes it as if it had
+   come over the socket. The next request is only sent after that copy, and the server only
+   writes while it answers a request, so one segment per session is enough.
+
+A frame that does not fit gets a bigger segment (a new name, unlinked in turn once the client
+names it); errors always travel inline; a segment that cannot be made or filled (no
+``/dev/shm``, or a full one: its pages are allocated up front, so a full tmpfs is an
+``OSError`` here, not a SIGBUS on the first write) makes the session inline for good.
+**A name lives in ``/dev/shm`` only until the client's next request**, so whichever process is
+killed later leaves nothing behind. Before that, the server unlinks what is still named when
+the session ends or it exits, and, if it is killed alone, its ``multiprocessing`` resource
+tracker does. Segments come from the standard library
 (:class:`multiprocessing.shared_memory.SharedMemory`).
 """
 
 from __future__ import annotations
 
+import os
+import re
 from multiprocessing import resource_tracker
 from multiprocessing.shared_memory import SharedMemory
 
 from torchrl_atc.bridge import protocol as P
 
 MIN_SEGMENT_BYTES = 2**20
-"""The smallest segment: the replies of a regional day at batch 1 fit (~60 KB)."""
+"""The first segment of a session: a regional day's replies at batch 1 fit (~33 KB) and
+batch 16's (~0.5 MB); bigger ones grow it."""
+
+_NAME = re.compile(r"[A-Za-z0-9_.-]{1,200}")
+_MADE_HERE: set[str] = set()  # segments this process created (an in-process client must not unregister them)
 
 
 class ReplyArena:
-    """The server's side: one session's segment, written with each reply."""
+    """The server's side: one session's segment. Raises ``OSError`` if none can be made."""
 
     def __init__(self):
-        self._segment: SharedMemory | None = None
-        self._named = False  # its name is still in /dev/shm
+        self._segment = _make(MIN_SEGMENT_BYTES)
+        self._named, self.confirmed, self._ended = True, False, False
 
-    def pointer_frame(self, reply: P.Message, mapped: str | None = None) -> bytes:
-        """Write ``reply``'s frame into the segment (grown if needed) and return the frame
-        that points to it. ``mapped``: the segment the client says it has mapped (its name is
-        unlinked now if it is this one). Raises ``OSError`` if no segment can be made (the
-        caller then sends ``reply`` inline)."""
-        if self._named and mapped == self._segment.name:
-            self._unlink()
+    @property
+    def name(self) -> str:
+        return self._segment.name
+
+    def acknowledge(self, mapped) -> None:
+        """The client says it has mapped segment ``mapped``: if it is this one, replies may go
+        through it, and its name leaves ``/dev/shm``."""
+        if isinstance(mapped, str) and not self._ended and mapped == self._segment.name:
+            self.confirmed = True
+            self.unlink()
+
+    def pointer_frame(self, reply: P.Message) -> bytes:
+        """Write ``reply``'s frame into the segment (grown if needed) and return the frame that
+        points to it. Raises ``OSError`` if no bigger segment can be made."""
         parts, size = P.frame_parts(reply)
-        if self._segment is None or self._segment.size < size:
+        if self._segment.size < size:
             self._grow(size)
         buf, pos = self._segment.buf, 0
         for part in parts:
@@ -59,31 +81,32 @@ class ReplyArena:
         return P.encode(P.Message(reply.kind, {"shared_memory": {"name": self._segment.name, "bytes": size}}))
 
     def _grow(self, size: int) -> None:
-        bigger = SharedMemory(create=True, size=max(MIN_SEGMENT_BYTES, 1 << (size + size // 4 - 1).bit_length()))
-        self.release()
+        if self._ended:  # the session ended while this request ran: nothing new to leak
+            raise OSError("the session has ended")
+        bigger = _make(1 << (size + size // 4 - 1).bit_length())
+        self.unlink()
+        self._segment.close()
         self._segment, self._named = bigger, True
 
-    @property
-    def name(self) -> str | None:
-        """The segment's name while it is still in ``/dev/shm``, else None."""
-        return self._segment.name if self._named else None
+    def unlink(self) -> None:
+        """Remove the segment's name (a process that maps it keeps its mapping); a name already
+        gone (removed from outside) is no error."""
+        if self._named:
+            self._named = False
+            _unlink(self._segment)
 
-    def _unlink(self) -> None:
-        self._segment.unlink()  # also unregisters it from the resource tracker
-        self._named = False
+    def end(self) -> None:
+        """No more replies through it; its name goes now (safe while a request still writes)."""
+        self._ended = True
+        self.unlink()
 
-    def release(self) -> None:
-        """Drop the segment, unlinking its name if it is still there (a client that maps it
-        keeps its mapping)."""
-        if self._segment is not None:
-            if self._named:
-                self._unlink()
-            self._segment.close()
-            self._segment = None
+    def close(self) -> None:
+        """Unmap the segment (after :meth:`end`, once no request writes into it)."""
+        self._segment.close()
 
 
 class ReplyReader:
-    """The client's side: the segment its server last named, mapped until it changes."""
+    """The client's side: the segment its server named, mapped until another replaces it."""
 
     def __init__(self):
         self._segment: SharedMemory | None = None
@@ -93,18 +116,26 @@ class ReplyReader:
         """The name of the segment this client has mapped (every request says it)."""
         return None if self._segment is None else self._segment.name
 
-    def frame(self, pointer: dict) -> bytearray:
+    def attach(self, name) -> None:
+        """Map segment ``name``; raises :class:`~torchrl_atc.bridge.protocol.ProtocolError` if it
+        is not a segment name or cannot be mapped here."""
+        if not isinstance(name, str) or not _NAME.fullmatch(name):
+            raise P.ProtocolError(f"a shared-memory segment name is 1-200 letters, digits, '_', '.' or '-', "
+                                  f"got {str(name)[:80]!r}")
+        if self._segment is not None and self._segment.name == name:
+            return
+        self.close()
+        self._segment = _attach(name)
+
+    def frame(self, pointer) -> bytearray:
         """A private copy of the frame ``pointer`` (a pointer frame's ``shared_memory``) names."""
-        try:
-            name, size = str(pointer["name"]), int(pointer["bytes"])
-        except (KeyError, TypeError, ValueError):
-            raise P.ProtocolError(f"a shared-memory reply needs a name and a byte count, got {pointer!r}") from None
-        if self._segment is None or self._segment.name != name:
-            self.close()
-            self._segment = _attach(name)
+        if not isinstance(pointer, dict) or not isinstance(pointer.get("bytes"), int) or isinstance(pointer["bytes"], bool):
+            raise P.ProtocolError(f"a shared-memory reply needs a name and a whole byte count, got {str(pointer)[:200]}")
+        self.attach(pointer.get("name"))
+        size = pointer["bytes"]
         if not 0 <= size <= self._segment.size:
             raise P.ProtocolError(f"a shared-memory reply of {size} bytes does not fit its "
-                                  f"{self._segment.size}-byte segment {name}")
+                                  f"{self._segment.size}-byte segment {self._segment.name}")
         return bytearray(self._segment.buf[:size])
 
     def close(self) -> None:
@@ -113,10 +144,33 @@ class ReplyReader:
             self._segment = None
 
 
+def _make(size: int) -> SharedMemory:
+    """A new segment of ``size`` bytes whose pages are already allocated: on a full tmpfs,
+    writing into a segment that ``ftruncate`` only sized kills the process with SIGBUS."""
+    segment = SharedMemory(create=True, size=size)
+    try:
+        os.posix_fallocate(segment._fd, 0, segment.size)  # the standard library keeps the fd only here
+    except OSError:
+        segment.close()
+        _unlink(segment)
+        raise
+    _MADE_HERE.add(segment.name)
+    return segment
+
+
+def _unlink(segment: SharedMemory) -> None:
+    _MADE_HERE.discard(segment.name)
+    try:
+        segment.unlink()  # also unregisters it from the resource tracker
+    except FileNotFoundError:  # removed from outside (a /dev/shm cleaner, logind's RemoveIPC)
+        resource_tracker.unregister(segment._name, "shared_memory")
+
+
 def _attach(name: str) -> SharedMemory:
     """Map the server's segment ``name`` without taking it over: before Python 3.13 attaching
     registers it with this process's resource tracker, which would unlink it (and warn) when
-    this process exits (CPython gh-82300), so it is unregistered at once."""
+    this process exits (CPython gh-82300), so it is unregistered at once, unless this process
+    made it (a server in-process)."""
     try:
         try:
             return SharedMemory(name=name, track=False)  # Python >= 3.13
@@ -124,5 +178,8 @@ def _attach(name: str) -> SharedMemory:
             segment = SharedMemory(name=name)
     except FileNotFoundError:
         raise P.ProtocolError(f"the server's shared-memory segment {name} does not exist on this machine") from None
-    resource_tracker.unregister(segment._name, "shared_memory")  # the name as registered, with its "/"
+    except (OSError, ValueError) as exc:  # e.g. an empty segment: mmap refuses it
+        raise P.ProtocolError(f"the server's shared-memory segment {name} cannot be mapped: {exc}") from None
+    if name not in _MADE_HERE:
+        resource_tracker.unregister(segment._name, "shared_memory")  # the name as registered, with its "/"
     return segment
