@@ -495,6 +495,38 @@ def test_signal_stops_a_standalone_server_cleanly(servers, req, sock_url, sig):
     assert not path.exists(), "the server left its socket file behind"
 
 
+def test_a_server_stopped_while_it_answers_exits_cleanly(servers, req, tmp_path):
+    """SIGTERM while four clients keep sending HELLOs: the workers leave before the socket
+    closes (closing it under a context's send hung or panicked the server in 6 of 20 tries)."""
+    for attempt in range(6):
+        url = f"ipc://{tmp_path}/busy{attempt}.sock"
+        proc, _, _ = start_and_hello(servers, req, url)
+        socks, stop = [req(url) for _ in range(4)], threading.Event()
+
+        def hammer(sock):
+            while not stop.is_set():
+                try:
+                    sock.send(encode(Message(P.HELLO)))
+                    sock.recv()
+                except pynng.NNGException:
+                    return
+
+        threads = [threading.Thread(target=hammer, args=(sock,)) for sock in socks]
+        for thread in threads:
+            thread.start()
+        time.sleep(0.05 + 0.01 * attempt)
+        proc.send_signal(signal.SIGTERM)
+        try:
+            code = proc.wait(timeout=10)
+        finally:
+            stop.set()
+            for sock in socks:
+                sock.close()
+            for thread in threads:
+                thread.join(timeout=10)
+        assert code == 0 and "panic" not in servers.log(), f"attempt {attempt}: exit code {code}\n{servers.log()}"
+
+
 def test_shutdown_request_stops_the_server_only_with_the_owners_token(servers, req, sock_url):
     proc, sock, _ = start_and_hello(servers, req, sock_url)
     for meta in ({}, {"owner": "guess"}, {"owner": OWNER[:-1]}, {"owner": 1}):

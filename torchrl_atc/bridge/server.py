@@ -319,7 +319,10 @@ def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | No
                          f"${auth.SECRET_FILE_ENV} or --secret-file")
     server = Server(limits, secret=secret, owner=owner, roots=roots)
     sock_path = ipc_path(url)
-    sock = pynng.Rep0(recv_max_size=2 * server.limits.max_frame_bytes)
+    # every context inherits the receive timeout: an idle worker wakes each POLL_S to see whether
+    # the server stops, so the socket is only closed once no worker uses it (NNG panics when a
+    # socket closes under a context's send, which a stopping server under load did)
+    sock = pynng.Rep0(recv_max_size=2 * server.limits.max_frame_bytes, recv_timeout=int(POLL_S * 1000))
     workers = []
     try:
         sock.listen(url)
@@ -339,9 +342,9 @@ def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | No
             server.expire()
     finally:
         stop.set()
-        sock.close()  # wakes every worker blocked in recv with Closed
-        for worker in workers:
-            worker.join(timeout=1.0)
+        for worker in workers:  # each leaves within POLL_S, or once its request is answered
+            worker.join(timeout=2.0)
+        sock.close()
         server.end_all()  # unlinks the sessions' shared memory
         if sock_path is not None and os.path.exists(sock_path):
             os.unlink(sock_path)
@@ -350,14 +353,17 @@ def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | No
 
 
 def _answer(ctx: pynng.Context, server: Server, stop: threading.Event) -> None:
-    """One worker: receive a request on its context, answer it, until the socket closes or a
-    SHUTDOWN stops the server; its context is closed on the way out, whichever way it leaves
-    (not in a ``__del__`` after the socket is gone, which prints a traceback on stderr)."""
+    """One worker: receive a request on its context, answer it, until the server stops (seen
+    at the latest one receive timeout later) or its socket closes; its context is closed on the
+    way out, whichever way it leaves (not in a ``__del__`` after the socket is gone, which
+    prints a traceback on stderr)."""
     try:
         while not stop.is_set():
             try:
                 frame = ctx.recv_msg().bytes  # not recv(): pynng 0.9's recv() fails on an empty message
-            except pynng.NNGException:  # Closed at shutdown
+            except pynng.Timeout:
+                continue
+            except pynng.NNGException:  # Closed
                 return
             reply, shutdown = server.handle(frame)
             try:
