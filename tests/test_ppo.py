@@ -5,17 +5,21 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import RandomPolicy
+from torchrl.modules import ValueOperator
 
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.envs.transforms import deep_observation
 from torchrl_atc.evaluation import fly_days
-from torchrl_atc.keys import ACTION, EVENT_VALUES, EVENTS, FLIGHT, MASK, OBSERVATION, REWARD
-from torchrl_atc.modules.ensemble import ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION
-from torchrl_atc.modules.ppo import KEYS, aircraft_transitions, normalise_advantage, ppo_loss, shared_actor, shared_critic
+from torchrl_atc.keys import ACTION, EVENT_VALUES, EVENTS, FLIGHT, GROUP, MASK, OBSERVATION, REWARD
+from torchrl_atc.modules.ensemble import (ARBITER_ACTION, DEEP_ACTION, DIFFER, KBSF_ACTION, ChooseAction,
+                                          policy_terms_where_differ)
+from torchrl_atc.modules.ppo import (KEYS, aircraft_transitions, categorical_actor, mlp, normalise_advantage, ppo_loss,
+                                     shared_actor, shared_critic)
 from torchrl_atc.recipes import ppo
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import DayTotals
+from torchrl_atc.training.methods import ARBITER_OBSERVATION
 
 
 def _grads(loss, gae, batch):
@@ -199,3 +203,86 @@ def test_the_ensemble_executes_exactly_the_chosen_subpolicy_action(trained):
     # the sub-policies are frozen: only the arbitrator and its critic train
     assert all(not p.requires_grad for p in models.frozen["kbsf"].parameters())
     assert all(not p.requires_grad for p in models.frozen["deep"].parameters())
+
+
+def _arbiter_minibatch(n: int = 64, features: int = 5, seed: int = 0) -> TensorDict:
+    """[n] aircraft transitions of an arbitrator, as the recipe's minibatches hold them; the
+    proposals differ on about half of them."""
+    g = torch.Generator().manual_seed(seed)
+    kbsf, deep = torch.randint(0, 3, (n,), generator=g), torch.randint(0, 3, (n,), generator=g)
+    return TensorDict({GROUP: TensorDict({
+        "state": torch.randn(n, features, generator=g), "arbiter_observation": torch.randn(n, features + 6, generator=g),
+        "arbiter_action": torch.randint(0, 2, (n,), generator=g), "arbiter_log_prob": -torch.rand(n, generator=g),
+        "advantage": torch.randn(n, 1, generator=g), "value_target": torch.randn(n, 1, generator=g),
+        "mask": torch.ones(n, dtype=torch.bool), "proposals_differ": kbsf != deep,
+    }, batch_size=[n])}, batch_size=[n])
+
+
+def _arbiter_loss(where_differ: bool):
+    torch.manual_seed(0)
+    actor = categorical_actor(mlp(11, 2, hidden=16), in_keys=[ARBITER_OBSERVATION], action_key=ARBITER_ACTION,
+                              log_prob_key=(GROUP, "arbiter_log_prob"))
+    critic = ValueOperator(mlp(5, 1, hidden=16), in_keys=[(GROUP, "state")], out_keys=[KEYS["value"]])
+    loss, _ = ppo_loss(actor, critic)
+    loss.set_keys(action=ARBITER_ACTION, sample_log_prob=(GROUP, "arbiter_log_prob"))
+    if where_differ:
+        loss.reduction = "none"
+    return loss, actor, critic
+
+
+def _terms(loss, batch, where_differ: bool):
+    parts = loss(batch)
+    return policy_terms_where_differ(parts, batch) if where_differ else parts
+
+
+def _grad(term, module):
+    return torch.autograd.grad(term, [p for p in module.parameters()], allow_unused=True)
+
+
+def test_the_arbitrators_policy_terms_can_ignore_the_steps_where_the_proposals_agree():
+    batch = _arbiter_minibatch()
+    differ = batch.get(DIFFER)
+    assert differ.any() and (~differ).any()
+    loss, actor, critic = _arbiter_loss(True)
+    parts = _terms(loss, batch, True)
+    # the policy terms are the loss's own over the steps where the proposals differ...
+    reference, _, _ = _arbiter_loss(False)
+    only = _terms(reference, batch[differ], False)
+    for name in ("loss_objective", "loss_entropy"):
+        torch.testing.assert_close(parts[name], only[name])
+    # ...the critic's over every aircraft (the whole batch)
+    torch.testing.assert_close(parts["loss_critic"], _terms(reference, batch, False)["loss_critic"])
+    # the steps where they agree change no gradient of the policy terms
+    noisy = batch.clone()
+    agree = ~differ
+    noisy.get((GROUP, "advantage"))[agree] = 1e3
+    noisy.get((GROUP, "arbiter_log_prob"))[agree] = -8.0
+    noisy.get((GROUP, "arbiter_action"))[agree] = 1 - noisy.get((GROUP, "arbiter_action"))[agree]
+    moved = _terms(loss, noisy, True)
+    policy = lambda p: p["loss_objective"] + p["loss_entropy"]  # noqa: E731
+    for g, h in zip(_grad(policy(parts), actor), _grad(policy(moved), actor)):
+        torch.testing.assert_close(g, h)
+    # without the option they do: the recipe's default trains on every aircraft-step
+    plain, plain_actor, _ = _arbiter_loss(False)
+    assert any(not torch.allclose(g, h) for g, h in zip(_grad(policy(_terms(plain, batch, False)), plain_actor),
+                                                        _grad(policy(_terms(plain, noisy, False)), plain_actor)))
+    # a minibatch where they always agree gives no policy term, and still a critic one
+    agreed = batch.clone()
+    agreed.get(DIFFER).zero_()
+    parts = _terms(loss, agreed, True)
+    assert parts["loss_objective"] == 0 and parts["loss_entropy"] == 0 and parts["loss_critic"] > 0
+
+
+def test_the_ensemble_records_where_its_proposals_differ():
+    td = TensorDict({GROUP: TensorDict({
+        "arbiter_action": torch.tensor([0, 1, 0, 1]), "kbsf_action": torch.tensor([2, 2, 0, 1]),
+        "deep_action": torch.tensor([2, 0, 1, 0]), "mask": torch.tensor([True, True, True, False]),
+    }, batch_size=[4])}, batch_size=[])
+    ChooseAction()(td)
+    assert td.get(DIFFER).tolist() == [False, True, True, False]  # an empty slot never differs
+    assert td.get(ACTION).tolist() == [2, 0, 0, 1]
+
+
+def test_arbiter_where_differ_is_refused_for_other_methods(tmp_path):
+    with pytest.raises(ValueError, match="ensemble"):
+        ppo.train(ppo.Config(method="ppo", runs=str(tmp_path), arbiter_where_differ=True))

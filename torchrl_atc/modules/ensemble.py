@@ -11,9 +11,12 @@ to learn both sub-policies before it can learn where they differ (our addition t
 paper's arbitrator, which sees the state only). It samples ("aircraft", "arbiter_action") (0 = KBSF, 1 = deep MARL) with its log
 probability; the frozen sub-policies write ("aircraft", "kbsf_action") and
 ("aircraft", "deep_action"); :class:`ChooseAction` writes the chosen one into
-("aircraft", "action"), which the simulator executes. Only the arbitrator's choice enters
-the PPO ratio, and the choices stay in the data, so evaluation can show how often each
-sub-policy is used.
+("aircraft", "action"), which the simulator executes, and ("aircraft", "proposals_differ"),
+the real aircraft whose two proposals differ. Only the arbitrator's choice enters the PPO
+ratio, and the choices stay in the data, so evaluation can show how often each sub-policy is
+used. :func:`policy_terms_where_differ` restricts the arbitrator's policy loss and entropy
+bonus to the aircraft-steps where its choice changes the action (the recipe's
+``--arbiter-where-differ``).
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_atc.keys import ACTION, GROUP, KEEP, MASK, N_ACTIONS
 
 ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION = (GROUP, "arbiter_action"), (GROUP, "kbsf_action"), (GROUP, "deep_action")
+DIFFER = (GROUP, "proposals_differ")  # a real aircraft whose two proposals differ: only there does the choice matter
+POLICY_TERMS = ("loss_objective", "loss_entropy")
 SUBPOLICIES = ("kbsf", "deep_marl")
 """What each arbitrator action chooses."""
 
@@ -45,14 +50,36 @@ class Proposals(TensorDictModuleBase):
 
 class ChooseAction(TensorDictModuleBase):
     """("aircraft", "action") = the KBSF action where the arbitrator chose 0, else the deep
-    policy's; "keep" in empty slots."""
+    policy's; "keep" in empty slots. ("aircraft", "proposals_differ") = the real aircraft
+    whose two proposals differ."""
 
     in_keys = [ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION, MASK]
-    out_keys = [ACTION]
+    out_keys = [ACTION, DIFFER]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        chosen = torch.where(tensordict.get(ARBITER_ACTION) == 0, tensordict.get(KBSF_ACTION), tensordict.get(DEEP_ACTION))
-        return tensordict.set(ACTION, torch.where(tensordict.get(MASK), chosen, torch.full_like(chosen, KEEP)))
+        kbsf, deep, mask = tensordict.get(KBSF_ACTION), tensordict.get(DEEP_ACTION), tensordict.get(MASK)
+        chosen = torch.where(tensordict.get(ARBITER_ACTION) == 0, kbsf, deep)
+        tensordict.set(DIFFER, mask & (kbsf != deep))
+        return tensordict.set(ACTION, torch.where(mask, chosen, torch.full_like(chosen, KEEP)))
+
+
+def policy_terms_where_differ(parts: TensorDictBase, tensordict: TensorDictBase) -> TensorDictBase:
+    """The terms of a ``ClipPPOLoss`` with ``reduction="none"`` (one value per aircraft-step,
+    zero where its ``loss_mask_key`` is off), averaged as ``reduction="mean"`` would: the
+    critic's over the real aircraft (``MASK``), the arbitrator's policy loss and entropy bonus
+    over the aircraft-steps where the proposals differ (``DIFFER``). Where they agree, the
+    arbitrator's choice changes nothing, so its PPO term there is noise; a minibatch without
+    any such step gives 0."""
+    out = parts.clone(False)
+    for name, key in [(name, DIFFER) for name in POLICY_TERMS] + [("loss_critic", MASK)]:
+        if name not in parts.keys():
+            continue
+        value, where = parts.get(name), tensordict.get(key)
+        while where.ndim > value.ndim and where.shape[-1] == 1:
+            where = where.squeeze(-1)
+        where = where.expand_as(value)
+        out.set(name, torch.where(where, value, torch.zeros_like(value)).sum() / where.sum().clamp_min(1))
+    return out
 
 
 def frozen(module: torch.nn.Module) -> torch.nn.Module:

@@ -42,6 +42,7 @@ from torchrl_atc.cli.options import option, parse
 from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.keys import MASK
+from torchrl_atc.modules import ensemble
 from torchrl_atc.modules.ppo import aircraft_transitions, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
 from torchrl_atc.sim.config import REWARD_PRESETS
@@ -90,6 +91,10 @@ class Config:
     gamma: float = option(0.99, "discount (the paper's)", above=0, at_most=1)
     lmbda: float = option(0.95, "GAE λ (a choice: the usual value)", at_least=0, at_most=1)
     entropy: float = option(0.01, "entropy bonus coefficient", at_least=0)
+    arbiter_where_differ: bool = option(False, "ensemble: the arbitrator's policy loss and entropy bonus only on the "
+                                               "aircraft-steps where KBSF and ppo propose different actions (where "
+                                               "they agree its choice changes nothing); its critic still learns from "
+                                               "every aircraft")
     reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)", above=0)
     validation_scenarios: int = option(4, "validation scenarios flown after training", at_least=1,
                                      at_most=SPLITS["validation"][1])
@@ -112,6 +117,8 @@ PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 def train(cfg: Config) -> dict:
     """Train ``cfg.method`` with PPO, checkpointing every iteration; returns the summary."""
     device = learner_device(cfg.device)  # first, with the logger and Ray: refused before any work
+    if cfg.arbiter_where_differ and cfg.method != "ensemble":
+        raise ValueError("--arbiter-where-differ is an option of the ensemble's arbitrator (--method ensemble)")
     if cfg.backend == "ray":
         ray_backend.ray_module()
         if cfg.servers and len(cfg.servers) != cfg.workers:
@@ -136,6 +143,8 @@ def train(cfg: Config) -> dict:
     loss, gae = ppo_loss(models.actor, models.critic, clip_epsilon=cfg.clip, entropy_coeff=cfg.entropy,
                          gamma=cfg.gamma, lmbda=cfg.lmbda)
     loss.set_keys(action=models.action_key, sample_log_prob=models.log_prob_key)
+    if cfg.arbiter_where_differ:
+        loss.reduction = "none"  # a value per aircraft-step, each term averaged over its own steps below
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
 
     iteration, frames_done = 0, 0
@@ -198,6 +207,8 @@ def train(cfg: Config) -> dict:
         for _ in range(cfg.epochs):
             for minibatch in buffer:
                 parts = loss(minibatch)
+                if cfg.arbiter_where_differ:
+                    parts = ensemble.policy_terms_where_differ(parts, minibatch)
                 total = parts["loss_objective"] + parts["loss_critic"] + parts["loss_entropy"]
                 optim.zero_grad()
                 total.backward()
