@@ -12,7 +12,7 @@ from torchrl_atc.envs.transforms import deep_observation
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import ACTION, EVENT_VALUES, EVENTS, FLIGHT, GROUP, MASK, OBSERVATION, REWARD
 from torchrl_atc.modules.ensemble import (ARBITER_ACTION, DEEP_ACTION, DIFFER, KBSF_ACTION, ChooseAction,
-                                          policy_terms_where_differ)
+                                          policy_terms_where_differ, prefer_kbsf)
 from torchrl_atc.modules.ppo import (KEYS, aircraft_transitions, categorical_actor, mlp, normalise_advantage, ppo_loss,
                                      shared_actor, shared_critic)
 from torchrl_atc.recipes import ppo
@@ -283,6 +283,21 @@ def test_the_ensemble_records_where_its_proposals_differ():
     assert td.get(ACTION).tolist() == [2, 0, 0, 1]
 
 
-def test_arbiter_where_differ_is_refused_for_other_methods(tmp_path):
+@pytest.mark.parametrize("option", [dict(arbiter_where_differ=True), dict(arbiter_kbsf_prior=0.8)])
+def test_the_arbitrators_options_are_refused_for_other_methods(tmp_path, option):
     with pytest.raises(ValueError, match="ensemble"):
-        ppo.train(ppo.Config(method="ppo", runs=str(tmp_path), arbiter_where_differ=True))
+        ppo.train(ppo.Config(method="ppo", runs=str(tmp_path), **option))
+    assert not (tmp_path / "ppo").exists()  # before any work
+
+
+def test_the_arbitrator_can_start_preferring_kbsf():
+    torch.manual_seed(0)
+    actor = categorical_actor(mlp(11, 2, hidden=16), in_keys=[ARBITER_OBSERVATION], action_key=ARBITER_ACTION,
+                              log_prob_key=(GROUP, "arbiter_log_prob"))
+    last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+    prefer_kbsf(actor, 0.8)
+    td = actor(TensorDict({ARBITER_OBSERVATION: torch.randn(5, 11)}, batch_size=[5]))
+    torch.testing.assert_close(td.get((GROUP, "arbiter_action_logits")).softmax(-1)[:, 0], torch.full((5,), 0.8))

@@ -21,6 +21,8 @@ bonus to the aircraft-steps where its choice changes the action (the recipe's
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -80,6 +82,16 @@ def policy_terms_where_differ(parts: TensorDictBase, tensordict: TensorDictBase)
         where = where.expand_as(value)
         out.set(name, torch.where(where, value, torch.zeros_like(value)).sum() / where.sum().clamp_min(1))
     return out
+
+
+def prefer_kbsf(arbiter: torch.nn.Module, probability: float) -> torch.nn.Module:
+    """``arbiter`` with the bias of its last layer shifted so that it chooses KBSF with
+    ``probability`` where its weights alone would not prefer either (a start near the better
+    part; 0.5 changes nothing)."""
+    last = [m for m in arbiter.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.bias[0] += math.log(probability / (1 - probability))  # the logit of KBSF against the deep policy's
+    return arbiter
 
 
 def frozen(module: torch.nn.Module) -> torch.nn.Module:

@@ -95,6 +95,9 @@ class Config:
                                                "aircraft-steps where KBSF and ppo propose different actions (where "
                                                "they agree its choice changes nothing); its critic still learns from "
                                                "every aircraft")
+    arbiter_kbsf_prior: float = option(0.5, "ensemble: the arbitrator's initial probability of choosing KBSF, "
+                                            "through the bias of its output layer (0.5: no preference)",
+                                       above=0, at_most=0.999)
     reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)", above=0)
     validation_scenarios: int = option(4, "validation scenarios flown after training", at_least=1,
                                      at_most=SPLITS["validation"][1])
@@ -119,6 +122,8 @@ def train(cfg: Config) -> dict:
     device = learner_device(cfg.device)  # first, with the logger and Ray: refused before any work
     if cfg.arbiter_where_differ and cfg.method != "ensemble":
         raise ValueError("--arbiter-where-differ is an option of the ensemble's arbitrator (--method ensemble)")
+    if cfg.arbiter_kbsf_prior != 0.5 and cfg.method != "ensemble":
+        raise ValueError("--arbiter-kbsf-prior is an option of the ensemble's arbitrator (--method ensemble)")
     if cfg.backend == "ray":
         ray_backend.ray_module()
         if cfg.servers and len(cfg.servers) != cfg.workers:
@@ -136,6 +141,8 @@ def train(cfg: Config) -> dict:
 
     # Models and loss
     models = method.make_models(probe)
+    if cfg.arbiter_kbsf_prior != 0.5:
+        ensemble.prefer_kbsf(models.actor, cfg.arbiter_kbsf_prior)
     models.policy.to(device)  # the policy holds the actor
     models.critic.to(device)
     n_flights, n_slots = probe.base_env.layout["flights"], probe.base_env.n_slots
