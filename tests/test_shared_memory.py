@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -65,8 +66,9 @@ def test_tcp_clients_and_clients_told_not_to_get_every_reply_inline(settings, st
         port = s.getsockname()[1]
     secret = "a-secret-of-the-tests-0123456789"
     url, _ = standalone_server(f"tcp://127.0.0.1:{port}", env=dict(os.environ, TORCHRL_ATC_SECRET=secret))
+    over_tcp = SimClient(url, secret=secret, connect_timeout_s=60.0)  # before the variable: tcp never asks
     monkeypatch.setenv("TORCHRL_ATC_SHARED_MEMORY", "0")
-    for client in (SimClient(url, secret=secret, connect_timeout_s=60.0), spawn(timeout_s=60.0)):
+    for client in (over_tcp, spawn(timeout_s=60.0)):
         try:
             assert not client.shared_memory
             client.configure(settings)
@@ -173,8 +175,7 @@ def test_a_name_removed_from_outside_breaks_nothing(settings):
     for _ in range(2):
         pointer = P.decode(server.handle(P.encode(P.Message(P.RESET, request)))[0])
         assert "mask" in P.decode(reader.frame(pointer.meta["shared_memory"])).arrays
-    server.limits = type(server.limits)(idle_timeout_s=1e-9)
-    assert server.expire() == [layout["session"]]
+    assert server.expire(now=time.monotonic() + 2 * server.limits.idle_timeout_s) == [layout["session"]]
     server.end_all()
     reader.close()
 
