@@ -7,7 +7,7 @@ from torchrl_atc.data import ScenarioSet, load_source
 from torchrl_atc.evaluation.headroom import unavoidable_conflicts
 from torchrl_atc.keys import KEEP, SLOW_DOWN, SPEED_UP
 from torchrl_atc.sim import Simulator
-from torchrl_atc.sim.planning import plan
+from torchrl_atc.sim.planning import PLANS, plan, plans
 
 
 @pytest.fixture(scope="module")
@@ -54,3 +54,28 @@ def test_the_planner_avoids_most_avoidable_conflicts_and_gains_reward(day_and_sh
     assert planned_reward > schedule_reward
     # measured: half of the avoidable ones left (the synthetic routes all meet at one point); on the ELSA day a third
     assert len(planned) - unavoidable < 0.6 * (len(schedule) - unavoidable)
+
+
+def test_the_plans_are_each_action_at_every_step_or_once_then_the_base():
+    assert PLANS == ("slow_down_each_step", "slow_down_once", "keep_each_step", "speed_up_once", "speed_up_each_step")
+    names, first, later = plans(SPEED_UP)
+    assert names == ("slow_down_each_step", "slow_down_once", "keep_each_step", "keep_once", "speed_up_each_step")
+    assert first.tolist() == [SLOW_DOWN, SLOW_DOWN, KEEP, KEEP, SPEED_UP]
+    assert later.tolist() == [SLOW_DOWN, SPEED_UP, KEEP, SPEED_UP, SPEED_UP]
+
+
+def test_the_planner_over_a_speed_up_base_improves_on_speeding_up(day_and_shifts):
+    """With base "speed up" the planner is a rollout improvement on that constant policy: it
+    gains reward over it and leaves fewer losses of separation, and it differs from the
+    planner over the scheduled speeds."""
+    day, shifts = day_and_shifts
+    sim = Simulator(day)
+    fast, fast_reward = _conflict_steps(sim, shifts, lambda obs, s: np.full(len(obs.ids), SPEED_UP))
+    planned, planned_reward = _conflict_steps(sim, shifts, lambda obs, s: plan(s, horizon=5, base=SPEED_UP))
+    assert planned_reward > fast_reward and len(planned) < len(fast)
+    r = sim.reset(shifts)
+    for _ in range(40):  # into the day, where aircraft meet
+        r = sim.step(np.full(len(r.observation.ids), SPEED_UP))
+    over_fast, over_keep = plan(sim, base=SPEED_UP), plan(sim)
+    assert len(over_fast) > 0 and (over_fast != over_keep).any()
+    assert (over_fast == SPEED_UP).mean() > (over_keep == SPEED_UP).mean()

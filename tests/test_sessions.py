@@ -161,6 +161,7 @@ def nonsense_settings(source: str) -> list[tuple[dict, str]]:
         "lookahead": ["yes", 1, None],
         "plan_horizon": [-1, 11, 2.5, "3", True],
         "plan_coordinated": ["no", 0],
+        "plan_base": ["fast", "", 1, None],
         "options": [[], "x", {"warp": 9}],
         "data_dir": [5, ""],
         "bogus": [1],

@@ -104,6 +104,8 @@ class ATCEnv(EnvBase):
             (:mod:`torchrl_atc.sim.planning`; a reference that reads the simulator's future).
         plan_coordinated: whether that planner lets only one of two aircraft that may meet
             deviate.
+        plan_base: the action (a :data:`~torchrl_atc.keys.ACTIONS` name) of the plan the
+            planner weighs its deviations against, and that it expects of the others.
         timeout_s: the longest one request to the simulator may take.
         data_dir: the data directory on the simulator's side (default: there,
             ``$TORCHRL_ATC_DATA`` or the user cache).
@@ -126,6 +128,7 @@ class ATCEnv(EnvBase):
         lookahead: bool = False,
         plan_horizon: int = 0,
         plan_coordinated: bool = True,
+        plan_base: str = "keep",
         timeout_s: float = 60.0,
         data_dir: str | Path | None = None,
         device: str | torch.device = "cpu",
@@ -144,6 +147,7 @@ class ATCEnv(EnvBase):
             lookahead=bool(lookahead),
             plan_horizon=int(plan_horizon),
             plan_coordinated=bool(plan_coordinated),
+            plan_base=plan_base,
         )
         self.backend = backend
         self.with_lookahead = lookahead

@@ -67,11 +67,13 @@ def _local_search(target: Target):
     return target.env(lookahead=True), LocalSearch()
 
 
-def _planner(target: Target):
-    from torchrl_atc.modules.reference import FollowPlan
-    from torchrl_atc.sim.planning import HORIZON
+def _planner(base: str):
+    def build(target: Target):
+        from torchrl_atc.modules.reference import FollowPlan
+        from torchrl_atc.sim.planning import HORIZON
 
-    return target.env(plan_horizon=HORIZON), FollowPlan()
+        return target.env(plan_horizon=HORIZON, plan_base=base), FollowPlan()
+    return build
 
 
 def _kbsf(target: Target):
@@ -95,7 +97,8 @@ METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
     "local_search": _local_search,
     "speed_up": _constant(SPEED_UP),
     "slow_down": _constant(SLOW_DOWN),
-    "planner": _planner,
+    "planner": _planner("keep"),
+    "planner_speed_up": _planner("speed_up"),  # the planner's deviations weighed against "speed up" every step
     "kbsf": _kbsf,
     "ppo": _ppo_trained("ppo"),
     "ddmarl": _ppo_trained("ddmarl"),

@@ -2,11 +2,14 @@
 further than the next step (numpy only).
 
 At each decision instant every agent weighs a few speed plans over the next ``horizon``
-steps (:data:`PLANS`: slow down at every step, once, keep, speed up once, at every step)
-against keeping its speed, the others keeping theirs, by flying them on copies of the
-simulator (:meth:`~torchrl_atc.sim.simulator.Simulator.fork`): exact kinematics, conflicts
-and rewards, entering aircraft included. A plan's value is the agent's own reward over the
-horizon plus the conflict terms of the aircraft it may meet. Agents that may meet, or meet
+steps (:func:`plans`: each action at every step, or once and then the base action) against
+the base plan, the base action at every step, the others following the base too, by flying
+them on copies of the simulator
+(:meth:`~torchrl_atc.sim.simulator.Simulator.fork`): exact kinematics, conflicts and rewards,
+entering aircraft included. The base is "keep" (the scheduled speeds) unless asked otherwise:
+with base "speed up" the planner improves on the constant policy that the learned ones mostly
+follow in low fuel. A plan's value is the agent's own reward over the horizon plus the
+conflict terms of the aircraft it may meet. Agents that may meet, or meet
 the same aircraft, are given different copies (a distance-2 colouring of who may meet whom),
 so one copy evaluates many agents at once without their deviations mixing. Each agent then
 takes the first action of its best plan, unless a neighbour with a larger gain deviates too
@@ -22,19 +25,34 @@ import numpy as np
 from scipy import sparse
 
 from torchrl_atc.geodesy import EARTH_RADIUS_M
-from torchrl_atc.keys import EVENTS, KEEP, SLOW_DOWN, SPEED_UP
+from torchrl_atc.keys import ACTIONS, EVENTS, KEEP, SLOW_DOWN, SPEED_UP
 from torchrl_atc.sim.proximity import ScenarioTree
 from torchrl_atc.sim.simulator import Simulator
 
 HORIZON = 5
 """Choice: the planner looks 5 steps (20 min) ahead: far enough to resolve the conflicts a
-few speed steps can still move apart, near enough that "the others keep their speed" stays a
-fair guess."""
-PLANS = ("slow_down_each_step", "slow_down_once", "keep", "speed_up_once", "speed_up_each_step")
-"""The speed plans every agent weighs."""
-_FIRST = np.array([SLOW_DOWN, SLOW_DOWN, KEEP, SPEED_UP, SPEED_UP])
-_REPEAT = np.array([SLOW_DOWN, KEEP, KEEP, KEEP, SPEED_UP])  # the plan's action after its first step
-_KEEP_PLAN = PLANS.index("keep")
+few speed steps can still move apart, near enough that "the others follow the base" (keep
+their speed, by default) stays a fair guess."""
+
+
+def plans(base: int = KEEP) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """(names, first actions, later actions) of the speed plans weighed against ``base`` (an
+    action): each action at every step, and each other action once, then ``base``; ordered
+    by their first action, from slowing down to speeding up. With base "keep": slow down at
+    every step, once, keep, speed up once, at every step."""
+    names, first, later = [], [], []
+    for action in (SLOW_DOWN, KEEP, SPEED_UP):
+        pairs = [(action, action), (action, base)] if action != SPEED_UP else [(action, base), (action, action)]
+        for a, b in pairs:
+            if (a, b) not in zip(first, later):
+                names.append(f"{ACTIONS[a]}_" + ("each_step" if a == b else "once"))
+                first.append(a)
+                later.append(b)
+    return tuple(names), np.array(first), np.array(later)
+
+
+PLANS = plans()[0]
+"""The speed plans every agent weighs with the default base, "keep"."""
 _CONFLICT = EVENTS.index("conflict")
 
 
@@ -77,11 +95,13 @@ def _colour(n: int, i: np.ndarray, j: np.ndarray, rng: np.random.Generator) -> n
     return colour
 
 
-def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool = True) -> np.ndarray:
+def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool = True,
+         base: int = KEEP) -> np.ndarray:
     """[A] the planner's action for each current agent (aligned with the last observation's
     ids), from ``horizon`` steps of look-ahead. ``coordinate``: of two agents that may meet,
     only the one with the larger gain deviates; without, each takes its own best plan (as
-    good on the ELSA day, and what a policy that sees only its own state can learn)."""
+    good on the ELSA day, and what a policy that sees only its own state can learn).
+    ``base``: the action of the plan that deviations are weighed against, and of the others."""
     cfg = sim.config
     n_f = sim.n_flights
     agents = sim.active_ids
@@ -89,26 +109,31 @@ def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool
         return np.zeros(0, dtype=np.int64)
     horizon = int(min(horizon, cfg.max_steps - sim.steps.max()))
     if horizon < 1:
-        return np.full(len(agents), KEEP)
-    spread = cfg.speed_step_mps * cfg.step_s * horizon * (horizon + 1) / 2  # a ramp's along-track reach
+        return np.full(len(agents), base)
+    _, first, later = plans(base)
+    reference = int(np.flatnonzero((first == base) & (later == base))[0])
+    # how far two agents' tracks can move apart within the horizon: one deviating from the base by
+    # up to one speed step a step, and each moving from its present speed under a base other than keep
+    ramp = cfg.speed_step_mps * cfg.step_s * horizon * (horizon + 1) / 2  # a ramp's along-track reach
+    spread = ramp * (1 + (base != KEEP))
     ids, i, j = _may_meet(sim, horizon * cfg.step_s, spread + cfg.separation_m)
     assert np.array_equal(ids, agents)
     rng = np.random.default_rng(seed)
     colour = _colour(len(agents), i, j, rng)
     scenario = sim.scenario_of[agents]
 
-    # copies: per scenario one where everyone keeps, and per colour and other plan one where
-    # the agents of that colour follow the plan
+    # copies: per scenario one where everyone follows the base, and per colour and other plan one
+    # where the agents of that colour follow the plan
     n_colours = int(colour.max()) + 1
-    deviating = [p for p in range(len(PLANS)) if p != _KEEP_PLAN]
+    deviating = [p for p in range(len(first)) if p != reference]
     present = np.zeros((sim.n_scenarios, n_colours), dtype=bool)
     present[scenario, colour] = True
     s_idx, c_idx = np.nonzero(present)
     rows = np.concatenate((np.arange(sim.n_scenarios), np.repeat(s_idx, len(deviating))))
     copy_colour = np.concatenate((np.full(sim.n_scenarios, -1), np.repeat(c_idx, len(deviating))))
-    copy_plan = np.concatenate((np.full(sim.n_scenarios, _KEEP_PLAN), np.tile(deviating, len(s_idx))))
-    copy_of = np.full((sim.n_scenarios, n_colours, len(PLANS)), -1)
-    copy_of[:, :, _KEEP_PLAN] = np.arange(sim.n_scenarios)[:, None]
+    copy_plan = np.concatenate((np.full(sim.n_scenarios, reference), np.tile(deviating, len(s_idx))))
+    copy_of = np.full((sim.n_scenarios, n_colours, len(first)), -1)
+    copy_of[:, :, reference] = np.arange(sim.n_scenarios)[:, None]
     copy_of[rows[sim.n_scenarios:], copy_colour[sim.n_scenarios:], copy_plan[sim.n_scenarios:]] = \
         np.arange(sim.n_scenarios, len(rows))
 
@@ -123,8 +148,8 @@ def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool
         x = fork.active_ids
         k, f = np.divmod(x, n_f)
         follows = colour_of[rows[k] * n_f + f] == copy_colour[k]
-        plan_action = (_FIRST if h == 0 else _REPEAT)[copy_plan[k]]
-        tr = fork.step(np.where(follows & (copy_colour[k] >= 0), plan_action, KEEP)).transition
+        plan_action = (first if h == 0 else later)[copy_plan[k]]
+        tr = fork.step(np.where(follows & (copy_colour[k] >= 0), plan_action, base)).transition
         own[tr.ids] += tr.reward
         conflict[tr.ids] += tr.terms[:, _CONFLICT]
 
@@ -134,19 +159,19 @@ def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool
     value = own[copies * n_f + f_agent[:, None]]
     for a, b in ((i, j), (j, i)):
         np.add.at(value, a, conflict[copies[a] * n_f + f_agent[b][:, None]])
-    gain = value - value[:, [_KEEP_PLAN]]
+    gain = value - value[:, [reference]]
     best = gain.argmax(axis=1)
     best_gain = gain[np.arange(len(agents)), best]
-    best = np.where(best_gain > 1e-9, best, _KEEP_PLAN)
+    best = np.where(best_gain > 1e-9, best, reference)
     # of two agents that may meet, only the one with the larger gain changes its plan (if coordinated)
-    wants = best != _KEEP_PLAN
+    wants = best != reference
     score = np.where(wants, best_gain, -np.inf)
     rival = np.full(len(agents), -np.inf)
     np.maximum.at(rival, i, np.where(wants[j], score[j], -np.inf))
     np.maximum.at(rival, j, np.where(wants[i], score[i], -np.inf))
     if coordinate:
-        best = np.where(wants & (score > rival), best, _KEEP_PLAN)
-    return _FIRST[best].astype(np.int64)
+        best = np.where(wants & (score > rival), best, reference)
+    return first[best].astype(np.int64)
 
 
-__all__ = ["PLANS", "plan"]
+__all__ = ["PLANS", "plan", "plans"]

@@ -35,7 +35,7 @@ import numpy as np
 from torchrl_atc.data import ScenarioSet, default_source, load_source
 from torchrl_atc.data.sources import source_file
 from torchrl_atc.data.scenarios import SPLITS
-from torchrl_atc.keys import EVENTS, GRID_SHAPE, KEEP, LOCAL_FEATURES, N_ACTIONS, NEIGHBOUR_FEATURES, REWARD_TERMS
+from torchrl_atc.keys import ACTIONS, EVENTS, GRID_SHAPE, KEEP, LOCAL_FEATURES, N_ACTIONS, NEIGHBOUR_FEATURES, REWARD_TERMS
 from torchrl_atc.sim.config import SimConfig, check_fields, is_whole
 from torchrl_atc.sim.planning import plan
 from torchrl_atc.sim.simulator import Simulator
@@ -74,6 +74,7 @@ class SessionConfig:
     lookahead: bool = False  # every reset/step reply also carries the look-ahead
     plan_horizon: int = 0  # > 0: every reset/step reply also carries the planner's actions (sim.planning)
     plan_coordinated: bool = True  # the planner coordinates the agents that may meet
+    plan_base: str = "keep"  # the action the planner's deviations are weighed against (an ACTIONS name)
 
     def __post_init__(self):
         check_fields(self, SESSION_RANGES)
@@ -93,6 +94,8 @@ class SessionConfig:
                                  "already repeats the pool)")
         if not isinstance(self.reward, (str, dict)):
             raise ValueError(f"reward must be a preset name or a dict of weights, got {self.reward!r:.80}")
+        if self.plan_base not in ACTIONS:
+            raise ValueError(f"plan_base must be one of {list(ACTIONS)}, got {self.plan_base!r:.80}")
         if not isinstance(self.options, dict):
             raise ValueError(f"options must be a dict of simulator settings, got {self.options!r:.80}")
 
@@ -376,7 +379,8 @@ class Session:
             extra["lookahead"][where] = self.sim.lookahead()
         if self.config.plan_horizon > 0:
             extra["plan"] = np.full(shape, KEEP, dtype=np.int64)
-            extra["plan"][where] = plan(self.sim, self.config.plan_horizon, coordinate=self.config.plan_coordinated)
+            extra["plan"][where] = plan(self.sim, self.config.plan_horizon, coordinate=self.config.plan_coordinated,
+                                         base=ACTIONS.index(self.config.plan_base))
         return extra | {
             "local": local, "neighbours": neighbours, "grids": grids, "mask": mask, "flight": flight,
             "scenario": self.scenario_index.copy(), "time_s": result.time_s,
