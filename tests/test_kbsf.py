@@ -193,28 +193,6 @@ def test_a_perturbed_policy_takes_random_actions_at_its_rate():
     assert share.tolist() == pytest.approx([0.1, 0.1, 0.8], abs=0.01)
 
 
-def test_the_planner_behaviour_flies_the_plan_over_a_speed_up_base(synthetic_day):
-    """``--behaviour planner --epsilon 0`` samples the actions of the planner that weighs its
-    plans against "speed up", which its environments observe."""
-    from torchrl_atc.keys import ACTION, MASK, SPEED_UP
-    from torchrl_atc.recipes.kbsf import Config, behaviour, collection_env
-    from torchrl_atc.sim.planning import plan
-
-    cfg = Config(source=synthetic_day, behaviour="planner", epsilon=0.0, collect_scenarios=2)
-    env, policy = collection_env(cfg)(), behaviour(cfg)
-    assert env.session_config.plan_base == "speed_up"
-    td = env.reset()
-    for _ in range(30):
-        td = env.step(policy(td))["next"]
-    sim = env._session.sim  # the in-process session's simulator, at the observed step
-    planned = dict(zip(sim.active_ids.tolist(), plan(sim, base=SPEED_UP).tolist()))  # by scenario * flights + flight
-    scenario, slot = td[MASK].nonzero(as_tuple=True)
-    flight = td["aircraft", "flight"][scenario, slot]
-    assert len(planned) == len(slot) > 0
-    assert policy(td)[ACTION][scenario, slot].tolist() == [planned[k] for k in (scenario * sim.n_flights + flight).tolist()]
-    env.close()
-
-
 def test_the_collection_bar_counts_aircraft_transitions_up_to_the_request(synthetic_day, capsys):
     from torchrl_atc.objectives.kbsf import collect_transitions
 

@@ -112,9 +112,15 @@ def test_a_heavy_request_does_not_hold_up_another_clients_hello(standalone_serve
     """Parsing the Europe day takes seconds; a HELLO meanwhile is answered at once."""
     url, _ = standalone_server()
     heavy, light = SimClient(url, timeout_s=120.0, connect_timeout_s=60.0), SimClient(url, timeout_s=10.0)
-    done = threading.Event()
+    done, took = threading.Event(), []
+
+    def configure():
+        start = time.perf_counter()
+        heavy.configure({"source": "so6", "batch": 2})
+        took.append(time.perf_counter() - start)
+        done.set()
     try:
-        worker = threading.Thread(target=lambda: (heavy.configure({"source": "so6", "batch": 2}), done.set()))
+        worker = threading.Thread(target=configure)
         worker.start()
         time.sleep(0.3)
         waits = []
@@ -126,7 +132,9 @@ def test_a_heavy_request_does_not_hold_up_another_clients_hello(standalone_serve
         worker.join(timeout=120)
         assert done.is_set()
         assert len(waits) >= 3, "the heavy request was too quick to test anything"
-        assert max(waits) < 0.5, f"HELLO waited {max(waits):.2f} s behind another session's CONFIGURE"
+        # a HELLO held behind the CONFIGURE would wait for most of it; a ratio, so a loaded machine does not fail it
+        assert max(waits) < 0.25 * took[0], (f"HELLO waited {max(waits):.2f} s behind another session's "
+                                             f"CONFIGURE of {took[0]:.2f} s")
     finally:
         heavy.close()
         light.close()

@@ -108,11 +108,13 @@ METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
 
 PAPER_METHODS = ("baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble")
 """The paper's table, in its order: what ``torchrl-atc evaluate`` flies by default."""
-TABLE_METHODS = ("baseline", "speed_up", "slow_down", "local_search", "planner", "kbsf", "ppo", "ddmarl", "ensemble")
+TABLE_METHODS = ("baseline", "speed_up", "slow_down", "local_search", "planner", "planner_speed_up", "kbsf", "ppo",
+                 "ddmarl", "ensemble")
 """What the paper recipe (``torchrl-atc paper``) flies: the paper's methods, and the references that say what is
-possible: the constant policies, and the planner that reads the simulator's future."""
+possible: the constant policies, and the planners that read the simulator's future (over the scheduled speeds,
+and over "speed up")."""
 PAIRED = (("ensemble", "kbsf"), ("ensemble", "ppo"), ("ensemble", "speed_up"), ("kbsf", "speed_up"),
-          ("ppo", "speed_up"), ("ppo", "ddmarl"))
+          ("ppo", "speed_up"), ("ppo", "ddmarl"), ("planner_speed_up", "kbsf"))
 """The paired comparisons that reports give, where both methods were flown."""
 
 

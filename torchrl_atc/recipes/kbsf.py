@@ -34,10 +34,9 @@ from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
 from torchrl_atc.modules.kbsf import FEATURE_SETS
-from torchrl_atc.modules.reference import ConstantAction, FollowPlan, LocalSearch, Perturbed, ScheduledBaseline
+from torchrl_atc.modules.reference import ConstantAction, LocalSearch, Perturbed, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions, width_grid
 from torchrl_atc.sim.config import REWARD_PRESETS
-from torchrl_atc.sim.planning import HORIZON
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import LOGGERS
@@ -63,12 +62,11 @@ class Config:
     features: str = option("compact", "the state KBSF works on: compact (lateness, speed offset, distance to go "
                                       "and the predicted closest pass) or raw (the paper's local and neighbour features)",
                            choices=tuple(FEATURE_SETS))
-    behaviour: str = option("random", "the policy that samples transitions: random, or speed_up / local_search / "
-                                      "planner (the receding-horizon planner over a speed-up base, which reads the "
-                                      "simulator's future) with a random action at --epsilon of the aircraft-steps",
-                            choices=("random", "speed_up", "local_search", "planner"))
-    epsilon: float = option(0.5, "share of random actions of a speed_up, local_search or planner behaviour",
-                            at_least=0, at_most=1)
+    behaviour: str = option("random", "the policy that samples transitions: random, or speed_up / local_search "
+                                      "with a random action at --epsilon of the aircraft-steps",
+                            choices=("random", "speed_up", "local_search"))
+    epsilon: float = option(0.5, "share of random actions of a speed_up or local_search behaviour", at_least=0,
+                           at_most=1)
     seed: int = option(0, "seed of everything random")
     logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
                                 "package installed", choices=tuple(LOGGERS))
@@ -87,7 +85,9 @@ def fit(cfg: Config) -> dict:
 
     # 1. transitions of the behaviour policy (random by default) on training scenarios
     start = time.perf_counter()
-    samples = collect_transitions(collection_env(cfg), cfg.samples, seed=cfg.seed, progress=True, policy=behaviour(cfg),
+    make_env = partial(ATCEnv, cfg.source, split="train", num_scenarios=cfg.collect_scenarios,
+                       reward=cfg.reward, backend="inproc", seed=cfg.seed, lookahead=cfg.behaviour == "local_search")
+    samples = collect_transitions(make_env, cfg.samples, seed=cfg.seed, progress=True, policy=behaviour(cfg),
                                   features=cfg.features)
     collect_s = time.perf_counter() - start
 
@@ -144,20 +144,11 @@ def fit(cfg: Config) -> dict:
     return summary
 
 
-def collection_env(cfg: Config):
-    """What makes the training environments the behaviour policy flies, observing what it needs."""
-    observe = {"lookahead": cfg.behaviour == "local_search"}
-    if cfg.behaviour == "planner":
-        observe |= {"plan_horizon": HORIZON, "plan_base": "speed_up"}
-    return partial(ATCEnv, cfg.source, split="train", num_scenarios=cfg.collect_scenarios, reward=cfg.reward,
-                   backend="inproc", seed=cfg.seed, **observe)
-
-
 def behaviour(cfg: Config):
     """The behaviour policy of the samples (None: TorchRL's random policy)."""
     if cfg.behaviour == "random":
         return None
-    base = {"speed_up": ConstantAction(SPEED_UP), "local_search": LocalSearch(), "planner": FollowPlan()}[cfg.behaviour]
+    base = ConstantAction(SPEED_UP) if cfg.behaviour == "speed_up" else LocalSearch()
     return Perturbed(base, cfg.epsilon, cfg.seed)
 
 

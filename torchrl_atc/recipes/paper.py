@@ -7,7 +7,7 @@
 ``torchrl-atc paper`` runs this recipe as ``python -m torchrl_atc.recipes.paper``. For each
 fuel preset: KBSF (the recipe ``kbsf``), then shared PPO, DD-MARL and the ensemble over the
 first two (the recipe ``ppo`` with each method); then every method, the baseline, local
-search and the references (the constant policies, the planner) on the test scenarios,
+search and the references (the constant policies, the two planners; `--quick` flies the first only) on the test scenarios,
 with the unavoidable losses of separation and paired comparisons. Writes <out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/), results.md (with the paper's gains beside
 ours, the command and the time it took), results.json, test_rewards.png,
 action_distribution.png, training_curves.png (read from the runs' logs), and rollouts.mcap
@@ -60,6 +60,8 @@ class Config:
 
 QUICK = dict(presets=["medium"], episodes=4)
 """What ``--quick`` changes here; each recipe's own ``QUICK`` sets its budget."""
+QUICK_LEAVES_OUT = ("planner_speed_up",)
+"""References ``--quick`` does not fly: the second planner costs about a minute on 4 scenarios."""
 
 
 def run(cfg: Config, command: str) -> dict:
@@ -81,7 +83,8 @@ def run(cfg: Config, command: str) -> dict:
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
-        results = evaluate(list(TABLE_METHODS), cfg.presets, "test", cfg.episodes, out, source, cfg.seed,
+        methods = [m for m in TABLE_METHODS if not (cfg.quick and m in QUICK_LEAVES_OUT)]
+        results = evaluate(methods, cfg.presets, "test", cfg.episodes, out, source, cfg.seed,
                            recorder, record="ensemble")
     minutes = (time.perf_counter() - start) / 60
     results["command"], results["minutes"], results["source"] = command, minutes, source
