@@ -79,3 +79,29 @@ def test_the_planner_over_a_speed_up_base_improves_on_speeding_up(day_and_shifts
     over_fast, over_keep = plan(sim, base=SPEED_UP), plan(sim)
     assert len(over_fast) > 0 and (over_fast != over_keep).any()
     assert (over_fast == SPEED_UP).mean() > (over_keep == SPEED_UP).mean()
+
+
+def test_the_registrys_planner_over_speed_up_observes_that_plan_through_atcenv(synthetic_day, tmp_path):
+    """``planner_speed_up`` builds an environment whose session plans over "speed up", and the
+    plan ATCEnv observes in each slot is that planner's action for the slot's aircraft."""
+    import torch
+
+    from torchrl_atc.envs import ATCEnv
+    from torchrl_atc.evaluation.registry import METHODS, Target
+    from torchrl_atc.keys import ACTION, MASK
+
+    env, policy = METHODS["planner_speed_up"](Target("low", "test", (0, 1), tmp_path, synthetic_day))
+    assert env.session_config.plan_base == "speed_up" and env.session_config.plan_horizon == 5
+    env.close()
+    env = ATCEnv(synthetic_day, split="test", num_scenarios=2, backend="inproc", plan_horizon=5, plan_base="speed_up")
+    td = env.reset()
+    for _ in range(30):
+        td = env.step(policy(td))["next"]
+    sim = env._session.sim  # the in-process session's simulator, at the observed step
+    planned = dict(zip(sim.active_ids.tolist(), plan(sim, base=SPEED_UP).tolist()))  # by scenario * flights + flight
+    scenario, slot = td[MASK].nonzero(as_tuple=True)
+    flight = td["aircraft", "flight"][scenario, slot]
+    assert len(planned) == len(slot) > 0
+    assert policy(td)[ACTION][scenario, slot].tolist() == [planned[k] for k in (scenario * sim.n_flights + flight).tolist()]
+    assert not torch.equal(torch.as_tensor(plan(sim, base=SPEED_UP)), torch.as_tensor(plan(sim)))
+    env.close()
