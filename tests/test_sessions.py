@@ -234,7 +234,8 @@ def test_a_big_request_is_refused_before_anything_is_allocated(data_dir):
     pytest.param({"batch": 1, "options": {"prediction_steps": 6, "prediction_samples_per_step": 5}, "lookahead": True},
                  marks=pytest.mark.slow),
     {"batch": 1, "plan_horizon": 2},
-], ids=["default", "fine-substeps", "long-prediction", "planner"])
+    pytest.param({"batch": 1, "plan_horizon": 5, "plan_base": "speed_up"}, marks=pytest.mark.slow),
+], ids=["default", "fine-substeps", "long-prediction", "planner", "planner-over-speed-up"])
 def test_the_memory_estimate_bounds_the_measured_peak_of_a_whole_day(data_dir, settings):
     session = Session()
     layout = session.configure({"source": "elsa", "split": "test", **settings})
