@@ -1,7 +1,5 @@
 """The so6 reader: the real Europe day (parsed once per session), synthetic flights, broken copies."""
 
-import time
-
 import numpy as np
 import py7zr
 import pytest
@@ -21,21 +19,12 @@ def so6_archive(data_dir):
 
 
 @pytest.fixture(scope="module")
-def europe_load(data_dir):
-    """(seconds, plans): all of Europe, every level, no altitude filter, timed.
-
-    The session's first so6 load, so in a full run it parses the file (the only parse: the
-    rows are cached and every other cut of the day reuses them)."""
-    start = time.perf_counter()
-    plans = load_source("so6", data_dir, floor_fl=None, median_kernel=1)
-    seconds = time.perf_counter() - start
-    print(f"\nEurope so6 loaded in {seconds:.2f} s")
-    return seconds, plans
-
-
-@pytest.fixture(scope="module")
-def europe_raw(europe_load):
-    return europe_load[1]
+def europe_raw(data_dir):
+    """All of Europe, every level, no altitude filter. The session's first so6 load, so in a
+    full run it parses the file (the only parse: the rows are cached and every other cut of the
+    day reuses them). How long that takes is a benchmark's figure (`torchrl-atc bench sim
+    --source so6` prints `load_seconds`), not a test's."""
+    return load_source("so6", data_dir, floor_fl=None, median_kernel=1)
 
 
 @pytest.fixture(scope="module")
@@ -95,10 +84,6 @@ def test_europe_has_all_11043_flights_before_filtering(europe_raw):
     assert len(set(p.flight_id)) == p.n_flights and not any("#" in f for f in p.flight_id)
     assert all(p.callsign) and all(p.aircraft_type)
     assert p.first_time_s.min() >= JAN1
-
-
-def test_europe_loads_in_a_couple_of_seconds(europe_load):
-    assert europe_load[0] < 5.0  # about 1 s here; generous for slow CI machines
 
 
 def test_the_real_day_is_well_inside_the_bounds_and_limits(europe_raw, so6_archive):
