@@ -79,6 +79,8 @@ def test_the_planner_over_a_speed_up_base_improves_on_speeding_up(day_and_shifts
     over_fast, over_keep = plan(sim, base=SPEED_UP), plan(sim)
     assert len(over_fast) > 0 and (over_fast != over_keep).any()
     assert (over_fast == SPEED_UP).mean() > (over_keep == SPEED_UP).mean()
+    with pytest.raises(ValueError, match="base must be an action"):
+        plan(sim, base=3)
 
 
 def test_the_registrys_planner_over_speed_up_observes_that_plan_through_atcenv(synthetic_day, tmp_path):

@@ -102,6 +102,8 @@ def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool
     only the one with the larger gain deviates; without, each takes its own best plan (as
     good on the ELSA day, and what a policy that sees only its own state can learn).
     ``base``: the action of the plan that deviations are weighed against, and of the others."""
+    if base not in (SLOW_DOWN, KEEP, SPEED_UP):
+        raise ValueError(f"base must be an action ({', '.join(f'{i}: {a}' for i, a in enumerate(ACTIONS))}), got {base!r}")
     cfg = sim.config
     n_f = sim.n_flights
     agents = sim.active_ids
