@@ -86,8 +86,6 @@ def test_the_planner_over_a_speed_up_base_improves_on_speeding_up(day_and_shifts
 def test_the_registrys_planner_over_speed_up_observes_that_plan_through_atcenv(synthetic_day, tmp_path):
     """``planner_speed_up`` builds an environment whose session plans over "speed up", and the
     plan ATCEnv observes in each slot is that planner's action for the slot's aircraft."""
-    import torch
-
     from torchrl_atc.envs import ATCEnv
     from torchrl_atc.evaluation.registry import METHODS, Target
     from torchrl_atc.keys import ACTION, MASK
@@ -105,5 +103,5 @@ def test_the_registrys_planner_over_speed_up_observes_that_plan_through_atcenv(s
     flight = td["aircraft", "flight"][scenario, slot]
     assert len(planned) == len(slot) > 0
     assert policy(td)[ACTION][scenario, slot].tolist() == [planned[k] for k in (scenario * sim.n_flights + flight).tolist()]
-    assert not torch.equal(torch.as_tensor(plan(sim, base=SPEED_UP)), torch.as_tensor(plan(sim)))
+    assert not np.array_equal(np.array(list(planned.values())), plan(sim))  # over keep it plans otherwise
     env.close()

@@ -301,3 +301,12 @@ def test_the_arbitrator_can_start_preferring_kbsf():
     prefer_kbsf(actor, 0.8)
     td = actor(TensorDict({ARBITER_OBSERVATION: torch.randn(5, 11)}, batch_size=[5]))
     torch.testing.assert_close(td.get((GROUP, "arbiter_action_logits")).softmax(-1)[:, 0], torch.full((5,), 0.8))
+
+
+@pytest.mark.parametrize("option", [{"arbiter_where_differ": True}, {"arbiter_kbsf_prior": 0.8}])
+def test_the_arbitrators_options_are_refused_for_another_method_before_any_work(option):
+    from torchrl_atc.recipes import ppo
+
+    flag = "--" + next(iter(option)).replace("_", "-")
+    with pytest.raises(ValueError, match=f"{flag} is an option of the ensemble's arbitrator"):
+        ppo.train(ppo.Config(method="ppo", **option))

@@ -120,10 +120,10 @@ PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 def train(cfg: Config) -> dict:
     """Train ``cfg.method`` with PPO, checkpointing every iteration; returns the summary."""
     device = learner_device(cfg.device)  # first, with the logger and Ray: refused before any work
-    if cfg.arbiter_where_differ and cfg.method != "ensemble":
-        raise ValueError("--arbiter-where-differ is an option of the ensemble's arbitrator (--method ensemble)")
-    if cfg.arbiter_kbsf_prior != 0.5 and cfg.method != "ensemble":
-        raise ValueError("--arbiter-kbsf-prior is an option of the ensemble's arbitrator (--method ensemble)")
+    for flag, given in (("--arbiter-where-differ", cfg.arbiter_where_differ),
+                        ("--arbiter-kbsf-prior", cfg.arbiter_kbsf_prior != 0.5)):
+        if given and cfg.method != "ensemble":
+            raise ValueError(f"{flag} is an option of the ensemble's arbitrator (--method ensemble)")
     if cfg.backend == "ray":
         ray_backend.ray_module()
         if cfg.servers and len(cfg.servers) != cfg.workers:

@@ -25,7 +25,7 @@ import numpy as np
 from scipy import sparse
 
 from torchrl_atc.geodesy import EARTH_RADIUS_M
-from torchrl_atc.keys import ACTIONS, EVENTS, KEEP, SLOW_DOWN, SPEED_UP
+from torchrl_atc.keys import ACTIONS, EVENTS, KEEP, N_ACTIONS
 from torchrl_atc.sim.proximity import ScenarioTree
 from torchrl_atc.sim.simulator import Simulator
 
@@ -38,17 +38,12 @@ their speed, by default) stays a fair guess."""
 def plans(base: int = KEEP) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
     """(names, first actions, later actions) of the speed plans weighed against ``base`` (an
     action): each action at every step, and each other action once, then ``base``; ordered
-    by their first action, from slowing down to speeding up. With base "keep": slow down at
+    by (first, later) action, from slowing down to speeding up. With base "keep": slow down at
     every step, once, keep, speed up once, at every step."""
-    names, first, later = [], [], []
-    for action in (SLOW_DOWN, KEEP, SPEED_UP):
-        pairs = [(action, action), (action, base)] if action != SPEED_UP else [(action, base), (action, action)]
-        for a, b in pairs:
-            if (a, b) not in zip(first, later):
-                names.append(f"{ACTIONS[a]}_" + ("each_step" if a == b else "once"))
-                first.append(a)
-                later.append(b)
-    return tuple(names), np.array(first), np.array(later)
+    pairs = sorted({(a, a) for a in range(N_ACTIONS)} | {(a, base) for a in range(N_ACTIONS)})
+    names = tuple(f"{ACTIONS[a]}_" + ("each_step" if a == b else "once") for a, b in pairs)
+    first, later = np.array(pairs).T
+    return names, first, later
 
 
 PLANS = plans()[0]
@@ -102,7 +97,7 @@ def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool
     only the one with the larger gain deviates; without, each takes its own best plan (as
     good on the ELSA day, and what a policy that sees only its own state can learn).
     ``base``: the action of the plan that deviations are weighed against, and of the others."""
-    if base not in (SLOW_DOWN, KEEP, SPEED_UP):
+    if base not in range(N_ACTIONS):
         raise ValueError(f"base must be an action ({', '.join(f'{i}: {a}' for i, a in enumerate(ACTIONS))}), got {base!r}")
     cfg = sim.config
     n_f = sim.n_flights
@@ -113,7 +108,7 @@ def plan(sim: Simulator, horizon: int = HORIZON, seed: int = 0, coordinate: bool
     if horizon < 1:
         return np.full(len(agents), base)
     _, first, later = plans(base)
-    reference = int(np.flatnonzero((first == base) & (later == base))[0])
+    reference = int(np.flatnonzero((first == base) & (later == base))[0])  # the base at every step
     # how far two agents' tracks can move apart within the horizon: one deviating from the base by
     # up to one speed step a step, and each moving from its present speed under a base other than keep
     ramp = cfg.speed_step_mps * cfg.step_s * horizon * (horizon + 1) / 2  # a ramp's along-track reach
