@@ -344,12 +344,16 @@ def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | No
         stop.set()
         for worker in workers:  # each leaves within POLL_S, or once its request is answered
             worker.join(timeout=2.0)
-        sock.close()
         server.end_all()  # unlinks the sessions' shared memory
         if sock_path is not None and os.path.exists(sock_path):
             os.unlink(sock_path)
         if private_dir:
             shutil.rmtree(private_dir, ignore_errors=True)
+        # last, and bounded: nng_close itself hung in about 1 of 30 stops while clients kept
+        # sending (the workers gone); the process exits anyway and the OS frees the socket
+        closing = threading.Thread(target=sock.close, daemon=True)
+        closing.start()
+        closing.join(timeout=2.0)
 
 
 def _answer(ctx: pynng.Context, server: Server, stop: threading.Event) -> None:
