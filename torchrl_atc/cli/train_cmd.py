@@ -1,4 +1,4 @@
-"""``torchrl-atc train {kbsf,ppo,ddmarl,ensemble}`` and ``torchrl-atc paper``: the recipes,
+"""``torchrl-atc train {kbsf,ppo,ddmarl,ensemble,ensemble_taught}`` and ``torchrl-atc paper``: the recipes,
 run from the installed package.
 
 Everything after the command goes to the recipe's own parser (``torchrl-atc train ppo
@@ -17,6 +17,7 @@ TRAIN = {
     "ppo": ("ppo", {"method": "ppo"}, "shared PPO over every aircraft (the paper's deep MARL)"),
     "ddmarl": ("ppo", {"method": "ddmarl"}, "Brittain & Wei's DD-MARL: shared PPO over the ownship and intruders"),
     "ensemble": ("ppo", {"method": "ensemble"}, "the paper's ensemble: a PPO arbitrator over the kbsf and ppo runs"),
+    "ensemble_taught": ("arbiter", {}, "the ensemble with its arbitrator taught by the look-ahead planner (DAgger)"),
 }
 """sub-command → (recipe, the settings it fixes, help)."""
 
@@ -35,9 +36,9 @@ def register(groups) -> None:
 
 
 def _run(args) -> int:
-    from torchrl_atc.recipes import kbsf, paper, ppo  # here, not at parser build: they import torch
+    from torchrl_atc.recipes import arbiter, kbsf, paper, ppo  # here, not at parser build: they import torch
 
     if args.data_dir:  # the recipes, and the simulator servers they start, read the data directory from here
         os.environ[ENV_VAR] = args.data_dir
-    recipe = {"kbsf": kbsf, "ppo": ppo, "paper": paper}[args.recipe]
+    recipe = {"kbsf": kbsf, "ppo": ppo, "arbiter": arbiter, "paper": paper}[args.recipe]
     return recipe.main(args.forwarded, prog=args.prog, **args.fixed)

@@ -82,13 +82,16 @@ def _kbsf(target: Target):
     return target.env(), KBSFPolicy.load(target.run("kbsf").policy)
 
 
-def _ppo_trained(name: str):
+def _trained(name: str, method: str | None = None):
+    """The run ``name`` of a PPO-recipe ``method`` (``name`` by default; the taught arbitrator's
+    run holds an ensemble)."""
     def build(target: Target):
         from torchrl_atc.training import methods
 
-        method = methods.build(name, target.runs, target.preset, **methods.parts_of(target.run(name)))
+        run = target.run(name)
+        built = methods.build(method or name, target.runs, target.preset, **methods.parts_of(run))
         settings = methods.EnvSettings(source=target.source, reward=target.preset)
-        return methods.load_trained(settings, method, target.run(name), target.split, list(target.scenarios))
+        return methods.load_trained(settings, built, run, target.split, list(target.scenarios))
     return build
 
 
@@ -100,26 +103,28 @@ METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
     "planner": _planner("keep"),
     "planner_speed_up": _planner("speed_up"),  # the planner's deviations weighed against "speed up" every step
     "kbsf": _kbsf,
-    "ppo": _ppo_trained("ppo"),
-    "ddmarl": _ppo_trained("ddmarl"),
-    "ensemble": _ppo_trained("ensemble"),
+    "ppo": _trained("ppo"),
+    "ddmarl": _trained("ddmarl"),
+    "ensemble": _trained("ensemble"),
+    "ensemble_taught": _trained("ensemble_taught", "ensemble"),  # the arbitrator taught by the planner
 }
 """name → (target → (environment, policy))."""
 
 PAPER_METHODS = ("baseline", "local_search", "kbsf", "ppo", "ddmarl", "ensemble")
 """The paper's table, in its order: what ``torchrl-atc evaluate`` flies by default."""
 TABLE_METHODS = ("baseline", "speed_up", "slow_down", "local_search", "planner", "planner_speed_up", "kbsf", "ppo",
-                 "ddmarl", "ensemble")
+                 "ddmarl", "ensemble", "ensemble_taught")
 """What the paper recipe (``torchrl-atc paper``) flies: the paper's methods, and the references that say what is
 possible: the constant policies, and the planners that read the simulator's future (over the scheduled speeds,
 and over "speed up")."""
 PAIRED = (("ensemble", "kbsf"), ("ensemble", "ppo"), ("ensemble", "speed_up"), ("kbsf", "speed_up"),
-          ("ppo", "speed_up"), ("ppo", "ddmarl"), ("planner_speed_up", "kbsf"))
+          ("ppo", "speed_up"), ("ppo", "ddmarl"), ("planner_speed_up", "kbsf"), ("ensemble_taught", "kbsf"),
+          ("ensemble_taught", "ppo"), ("ensemble_taught", "ensemble"))
 """The paired comparisons that reports give, where both methods were flown."""
 
 
-TRAINED_BY = {"kbsf": "kbsf", "ppo": "ppo", "ddmarl": "ppo", "ensemble": "ppo"}
-"""The methods that need a training run, in the order they are trained (the ensemble needs
+TRAINED_BY = {"kbsf": "kbsf", "ppo": "ppo", "ddmarl": "ppo", "ensemble": "ppo", "ensemble_taught": "arbiter"}
+"""The methods that need a training run, in the order they are trained (the ensembles need
 the kbsf and ppo runs), and the recipe of each: ``torchrl-atc train METHOD`` runs it."""
 
 
@@ -132,12 +137,12 @@ def run_files(method: str, runs: Path, preset: str) -> list[tuple[Path, str]]:
 
     if method == "kbsf":
         return [(RunDir(runs, "kbsf", preset).policy, "kbsf")]
-    if method == "ensemble":
-        run = RunDir(runs, "ensemble", preset)
+    if method in ("ensemble", "ensemble_taught"):
+        run = RunDir(runs, method, preset)
         parts = parts_of(run)
         return [(Path(parts.get("kbsf_policy", RunDir(runs, "kbsf", preset).policy)), "kbsf"),
                 (Path(parts.get("deep_checkpoint", RunDir(runs, "ppo", preset).checkpoint)), "ppo"),
-                (run.checkpoint, "ensemble")]
+                (run.checkpoint, method)]
     if method in ("ppo", "ddmarl"):
         return [(RunDir(runs, method, preset).checkpoint, method)]
     return []

@@ -17,6 +17,12 @@ ratio, and the choices stay in the data, so evaluation can show how often each s
 used. :func:`policy_terms_where_differ` restricts the arbitrator's policy loss and entropy
 bonus to the aircraft-steps where its choice changes the action (the recipe's
 ``--arbiter-where-differ``).
+
+The arbitrator can also be *taught* instead of trained by PPO (``recipes/arbiter.py``, our
+addition): :class:`PlannerArbiter` is its teacher, the receding-horizon planner's preference
+between the two proposals, which reads the simulator's future; :func:`teacher_targets` turns
+that into classification targets, and :func:`prefer_kbsf` later makes the classifier hand
+an aircraft to deep MARL only where it is confident.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_atc.keys import ACTION, GROUP, KEEP, MASK, N_ACTIONS
+from torchrl_atc.keys import ACTION, GROUP, KEEP, MASK, N_ACTIONS, PLAN
 
 ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION = (GROUP, "arbiter_action"), (GROUP, "kbsf_action"), (GROUP, "deep_action")
 DIFFER = (GROUP, "proposals_differ")  # a real aircraft whose two proposals differ: only there does the choice matter
@@ -65,6 +71,30 @@ class ChooseAction(TensorDictModuleBase):
         return tensordict.set(ACTION, torch.where(mask, chosen, torch.full_like(chosen, KEEP)))
 
 
+class PlannerArbiter(TensorDictModuleBase):
+    """The arbitrator's teacher: ("aircraft", "arbiter_action") = 1 (deep MARL) where the
+    planner (("aircraft", "plan"), an ``ATCEnv`` with ``plan_horizon``) takes deep MARL's
+    proposal and not KBSF's, else 0 (KBSF). It reads the simulator's future: a teacher for
+    training, never a policy to evaluate."""
+
+    in_keys = [PLAN, KBSF_ACTION, DEEP_ACTION]
+    out_keys = [ARBITER_ACTION]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        plan, kbsf, deep = tensordict.get(PLAN), tensordict.get(KBSF_ACTION), tensordict.get(DEEP_ACTION)
+        return tensordict.set(ARBITER_ACTION, ((plan == deep) & (plan != kbsf)).long())
+
+
+def teacher_targets(tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    """(where, target) [..., S]: the real aircraft whose proposals differ and where the
+    planner takes one of them, and which one (0: KBSF's, 1: deep MARL's). Where the two
+    agree the choice changes nothing; where the planner takes the third action it says
+    nothing about these two."""
+    plan, kbsf, deep = tensordict.get(PLAN), tensordict.get(KBSF_ACTION), tensordict.get(DEEP_ACTION)
+    where = tensordict.get(MASK) & (kbsf != deep) & ((plan == kbsf) | (plan == deep))
+    return where, (plan == deep).long()
+
+
 def policy_terms_where_differ(parts: TensorDictBase, tensordict: TensorDictBase) -> TensorDictBase:
     """The terms of a ``ClipPPOLoss`` with ``reduction="none"`` (one value per aircraft-step,
     zero where its ``loss_mask_key`` is off), averaged as ``reduction="mean"`` would: the
@@ -87,7 +117,8 @@ def policy_terms_where_differ(parts: TensorDictBase, tensordict: TensorDictBase)
 def prefer_kbsf(arbiter: torch.nn.Module, probability: float) -> torch.nn.Module:
     """``arbiter`` with the bias of its last layer shifted so that it chooses KBSF with
     ``probability`` where its weights alone would not prefer either (a start near the better
-    part; 0.5 changes nothing)."""
+    part; 0.5 changes nothing). Equivalently, its greedy choice becomes deep MARL exactly where
+    the unshifted arbiter gives deep MARL a probability above ``probability``."""
     last = [m for m in arbiter.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
         last.bias[0] += math.log(probability / (1 - probability))  # the logit of KBSF against the deep policy's

@@ -3,6 +3,7 @@ sota-implementations, and the code behind ``torchrl-atc train`` and ``torchrl-at
 
 - :mod:`~torchrl_atc.recipes.kbsf`: KBSF, collect → fit → width search (``train kbsf``);
 - :mod:`~torchrl_atc.recipes.ppo`: the PPO loop of ppo, ddmarl and the ensemble (``train ppo|ddmarl|ensemble``);
+- :mod:`~torchrl_atc.recipes.arbiter`: the ensemble's arbitrator taught by the planner, DAgger (``train ensemble_taught``);
 - :mod:`~torchrl_atc.recipes.paper`: the paper's whole table (``paper``);
 - :mod:`~torchrl_atc.recipes.ablations`, :mod:`~torchrl_atc.recipes.learning_ablations`: the questions behind it;
 - :mod:`~torchrl_atc.recipes.collect_ray`: TorchRL's Ray collector over simulator servers on several hosts.

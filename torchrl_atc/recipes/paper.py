@@ -6,9 +6,10 @@
 
 ``torchrl-atc paper`` runs this recipe as ``python -m torchrl_atc.recipes.paper``. For each
 fuel preset: KBSF (the recipe ``kbsf``), then shared PPO, DD-MARL and the ensemble over the
-first two (the recipe ``ppo`` with each method); then every method, the baseline, local
+first two (the recipe ``ppo`` with each method), and the ensemble whose arbitrator the planner
+teaches (the recipe ``arbiter``); then every method, the baseline, local
 search and the references (the constant policies, the two planners; `--quick` flies the first only) on the test scenarios,
-with the unavoidable losses of separation and paired comparisons. Writes <out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/), results.md (with the paper's gains beside
+with the unavoidable losses of separation and paired comparisons. Writes <out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/, ensemble_taught/), results.md (with the paper's gains beside
 ours, the command and the time it took), results.json, test_rewards.png,
 action_distribution.png, training_curves.png (read from the runs' logs), and rollouts.mcap
 (the ensemble's test days; open it in Foxglove, Map panel on /medium/traffic/0, or run
@@ -29,7 +30,7 @@ from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation.compare import evaluate
 from torchrl_atc.evaluation.registry import TABLE_METHODS, check_target
 from torchrl_atc.evaluation.report import markdown, write
-from torchrl_atc.recipes import kbsf, ppo  # the sibling recipes
+from torchrl_atc.recipes import arbiter, kbsf, ppo  # the sibling recipes
 from torchrl_atc.record import RolloutRecorder
 from torchrl_atc.training.methods import PPO_METHODS
 
@@ -80,6 +81,7 @@ def run(cfg: Config, command: str) -> dict:
         budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
         for method in PPO_METHODS:  # the ensemble last: it arbitrates between the KBSF and ppo runs
             training[preset][method] = ppo.train(ppo.Config(method=method, **common, **budget))
+        training[preset][arbiter.NAME] = arbiter.train(arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})))
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:

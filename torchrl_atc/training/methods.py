@@ -73,12 +73,14 @@ class EnvSettings:
 
 
 def make_env(settings: EnvSettings, method: Method, split: str, n: int, seed: int, norms=(), scenarios=None,
-             reward_scale: float | None = None) -> TransformedEnv:
+             reward_scale: float | None = None, **observe) -> TransformedEnv:
     """An ``ATCEnv`` of ``n`` scenarios with the method's observation transforms and
-    normalisation; ``reward_scale`` scales the reward for the critic (training only)."""
+    normalisation; ``reward_scale`` scales the reward for the critic (training only);
+    ``observe``: what else the env observes (``plan_horizon=H``, ``plan_base=...`` for the
+    arbitrator's teacher)."""
     env = TransformedEnv(
         ATCEnv(settings.source, split=split, scenarios=scenarios, num_scenarios=n, reward=settings.reward,
-               backend=settings.backend, url=settings.url, seed=seed, timeout_s=600.0),
+               backend=settings.backend, url=settings.url, seed=seed, timeout_s=600.0, **observe),
         Compose(*method.transforms(), *[t.clone() for t in method.fixed_norms], *[t.clone() for t in norms]),
     )
     if reward_scale is not None:
