@@ -60,7 +60,7 @@ def standalone_server(tmp_path, synthetic_day):
 def paper_quick(tmp_path_factory, data_dir):
     """The README's main command, ``torchrl-atc paper --quick`` (what ``make demo`` runs), run
     once: (its out folder, its results.json, what it printed). Its runs (kbsf/, ppo/, ddmarl/,
-    ensemble/ of medium fuel) are the quick runs every test of a trained method reads."""
+    ensemble/, ensemble_taught/ of medium fuel) are the quick runs every test of a trained method reads."""
     import contextlib
     import io
     import json
@@ -76,12 +76,12 @@ def paper_quick(tmp_path_factory, data_dir):
 
 @pytest.fixture(scope="session")
 def trained(paper_quick):
-    """The quick runs, laid out as the recipes write logs/ (kbsf/, ppo/, ddmarl/, ensemble/),
-    and each run's summary.json by method."""
+    """The quick runs, laid out as the recipes write logs/ (kbsf/, ppo/, ddmarl/, ensemble/,
+    ensemble_taught/), and each run's summary.json by method."""
     import json
 
     from torchrl_atc.training.checkpoint import RunDir
 
     out, _, _ = paper_quick
     return out, {method: json.loads(RunDir(out, method, "medium").summary.read_text())
-                 for method in ("kbsf", "ppo", "ddmarl", "ensemble")}
+                 for method in ("kbsf", "ppo", "ddmarl", "ensemble", "ensemble_taught")}

@@ -114,6 +114,8 @@ def test_a_train_sub_command_fixes_the_recipes_method(monkeypatch):
     (["train", "kbsf", "--validation-scenarios", "101"], "argument --validation-scenarios: 101 is not at least 1 and "
                                                          "at most 100"),
     (["train", "ddmarl", "--reward", "hgih"], "argument --reward: invalid choice: 'hgih'"),
+    (["train", "ensemble_taught", "--confidences", "0.9,1"], "torchrl-atc train ensemble_taught: error: argument "
+                                                             "--confidences: 1 is not above 0 and at most 0.9999"),
     (["paper", "--episodes", "31"], "torchrl-atc paper: error: argument --episodes: 31 is not at least 1 and at most 30"),
 ])
 def test_a_mistake_on_the_command_line_is_one_line_and_status_2(argv, message, capsys):
@@ -149,7 +151,7 @@ def test_a_wheel_of_the_tree_holds_the_recipes_and_the_command(tmp_path):
     (wheel,) = (tmp_path / "dist").glob("torchrl_atc-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     expected = {f"torchrl_atc/recipes/{info.name}.py" for info in pkgutil.iter_modules(recipes.__path__)}
-    assert len(expected) == 6 and expected | {"torchrl_atc/recipes/__init__.py"} <= names
+    assert len(expected) == 7 and expected | {"torchrl_atc/recipes/__init__.py"} <= names
     entry_points = next(n for n in names if n.endswith(".dist-info/entry_points.txt"))
     assert "torchrl-atc = torchrl_atc.cli.main:main" in zipfile.ZipFile(wheel).read(entry_points).decode()
 

@@ -136,13 +136,15 @@ def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):
     tmp_path, results, printed = paper_quick
     table = results["presets"]["medium"]
     assert list(table) == ["baseline", "speed_up", "slow_down", "local_search", "planner", "kbsf", "ppo", "ddmarl",
-                           "ensemble"]
+                           "ensemble", "ensemble_taught"]
+    assert set(table["ensemble_taught"]["arbitration"]) == {"kbsf", "deep_marl"}  # flown as an ensemble
     unavoidable = results["unavoidable_losses_of_separation"]
     assert len(unavoidable) == paper.QUICK["episodes"]
     for row in table.values():  # no policy goes below what no speed choice can prevent
         assert all(los >= u for los, u in zip(row["losses_of_separation_per_scenario"], unavoidable))
     assert table["planner"]["reward_per_aircraft"] > table["local_search"]["reward_per_aircraft"]
-    assert set(results["paired"]["medium"]) >= {"ensemble - kbsf", "ensemble - ppo", "kbsf - speed_up"}
+    assert set(results["paired"]["medium"]) >= {"ensemble - kbsf", "ensemble - ppo", "kbsf - speed_up",
+                                                "ensemble_taught - kbsf", "ensemble_taught - ensemble"}
     md = (tmp_path / "results.md").read_text()
     assert md.startswith("`torchrl-atc paper --quick") and "| medium | ensemble |" in md
     assert "+12.1 %" in md  # the paper's ensemble gain sits beside ours
@@ -153,10 +155,11 @@ def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):
     assert "logs inspect" in printed  # it says how to open the log
 
 
-def test_an_ensemble_without_its_parts_names_both_and_their_commands_before_any_work(tmp_path, capsys):
-    assert cli(["train", "ensemble", "--runs", str(tmp_path), "--reward", "low"]) == 2
+@pytest.mark.parametrize("ensemble", ["ensemble", "ensemble_taught"])
+def test_an_ensemble_without_its_parts_names_both_and_their_commands_before_any_work(ensemble, tmp_path, capsys):
+    assert cli(["train", ensemble, "--runs", str(tmp_path), "--reward", "low"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.index("kbsf.pt") < err.index("checkpoint.pt")
     for method in ("kbsf", "ppo"):
         assert f"(torchrl-atc train {method} --reward low --runs {tmp_path})" in err
-    assert not RunDir(tmp_path, "ensemble", "low").checkpoint.exists()
+    assert not RunDir(tmp_path, ensemble, "low").checkpoint.exists()

@@ -98,7 +98,7 @@ def figures(results: dict, out: Path) -> list[Path]:
         values = [results["presets"][p][method]["reward_per_aircraft"] for p in presets]
         errors = [results["presets"][p][method]["stderr"] for p in presets]
         ax.bar([j + i * width for j in range(len(presets))], values, width, yerr=errors, capsize=3, label=method,
-               error_kw={"ecolor": "red"})
+               error_kw={"ecolor": "red"}, color=f"C{i % 10}", hatch="//" if i >= 10 else None)  # 10 colours
         lows += [v - e for v, e in zip(values, errors)]
         highs += [v + e for v, e in zip(values, errors)]
     span = max(highs) - min(lows) or 1.0

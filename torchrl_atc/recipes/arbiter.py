@@ -78,7 +78,8 @@ class Config:
     deep: str | None = option(None, "the deep MARL checkpoint (default: <runs>/ppo/<reward>/checkpoint.pt)")
     rounds: int = option(4, "DAgger rounds: round 0 flies with the teacher arbitrating, later ones with the "
                             "arbitrator learnt so far", at_least=1)
-    days: int = option(8, "training scenarios flown per round (whole days, at once; new ones every round)",
+    days: int = option(8, "training scenarios flown per round (whole days, at once; new ones every round, "
+                          "drawn by --seed)",
                        at_least=1)
     horizon: int = option(HORIZON, "the teacher's look-ahead in steps (4 min each)", at_least=1)
     epochs: int = option(20, "passes over every row so far after each round", at_least=1)
@@ -122,6 +123,8 @@ def train(cfg: Config) -> dict:
                                   ensemble.PlannerArbiter(), ensemble.ChooseAction())
 
     start = time.perf_counter()
+    days_of = torch.randperm(SPLITS["train"][1], generator=torch.Generator().manual_seed(cfg.seed))
+    days_of = days_of[:cfg.rounds * cfg.days].view(cfg.rounds, cfg.days).tolist()  # the seed picks the days
     inputs, targets, history = [], [], []
     for r in range(cfg.rounds):
         # Fly new training days, the teacher labelling every choice that matters
@@ -134,7 +137,7 @@ def train(cfg: Config) -> dict:
             agreed.append(td.get(ensemble.ARBITER_ACTION)[where] == target[where])
 
         env = methods.make_env(settings, method, "train", cfg.days, cfg.seed + r, norms,
-                               scenarios=list(range(r * cfg.days, (r + 1) * cfg.days)),
+                               scenarios=days_of[r],
                                plan_horizon=cfg.horizon, plan_base=TEACHER_BASE)
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             days = fly_days(env, taught if r == 0 else models.policy, seed=cfg.seed + r, on_step=label,
