@@ -4,7 +4,11 @@ the recipe's quick run (``torchrl-atc paper --quick`` trains it)."""
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_atc.cli.main import main
+from torchrl_atc.evaluation import fly_days, score
+from torchrl_atc.evaluation.registry import METHODS, Target
 from torchrl_atc.keys import MASK, PLAN
 from torchrl_atc.modules.ensemble import (ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, PlannerArbiter, prefer_kbsf,
                                           teacher_targets)
@@ -49,9 +53,10 @@ def test_the_confidence_hands_deep_marl_exactly_the_aircraft_above_it():
             assert 0 < (p_deep > tau).sum() < len(x)  # both sides of the threshold are tested
 
 
-def test_too_many_training_scenarios_are_refused_in_one_line(tmp_path):
-    with pytest.raises(ValueError, match="--rounds × --days = 1200 training scenarios, more than the 1000"):
-        arbiter.train(arbiter.Config(runs=str(tmp_path), rounds=4, days=300))
+def test_too_many_training_scenarios_are_refused_in_one_line(tmp_path, capsys):
+    assert main(["train", "ensemble_taught", "--runs", str(tmp_path), "--rounds", "4", "--days", "300"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--rounds × --days = 1200 training scenarios, more than the 1000" in err
     assert not (tmp_path / arbiter.NAME).exists()
 
 
@@ -66,8 +71,8 @@ def test_quick_taught_arbitrator_predicts_the_teacher_on_days_it_has_not_seen(ta
     rounds = summary["rounds"]
     assert len(rounds) == arbiter.QUICK["rounds"] and rounds[-1]["rows"] > rounds[0]["rows"] > 1000
     later = rounds[-1]
-    # better than always naming the teacher's commoner choice (measured: 0.70 against 0.53)
-    assert later["teacher_agreement"] > max(later["deep_marl_share"], 1 - later["deep_marl_share"]) + 0.05
+    # better than always naming the commoner choice of that round's teacher (measured: 0.70 against 0.53)
+    assert later["teacher_agreement"] > max(later["labelled_deep_share"], 1 - later["labelled_deep_share"]) + 0.05
 
 
 def test_quick_taught_arbitrator_keeps_the_confidence_validation_picked(taught):
@@ -78,3 +83,17 @@ def test_quick_taught_arbitrator_keeps_the_confidence_validation_picked(taught):
     saved = checkpoint.load(run.checkpoint)
     assert saved["confidence"] == summary["confidence"] and saved["rounds"] == arbiter.QUICK["rounds"]
     assert set(summary["validation_vs_kbsf"]) == {f"confidence {tau:g}" for tau in arbiter.QUICK["confidences"]}
+
+
+def test_evaluation_flies_the_taught_arbitrator_with_its_confidence(taught, trained):
+    # the registry's ensemble_taught, flown on the validation days that picked τ, scores what the
+    # recipe measured at that τ: the checkpoint carries it
+    _, summary = taught
+    n = arbiter.QUICK["validation_scenarios"]
+    env, policy = METHODS[arbiter.NAME](Target("medium", "validation", tuple(range(n)), trained[0], "elsa"))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        row = score(fly_days(env, policy, seed=0), env.base_env.layout["flights"])
+    env.close()
+    assert row["reward_per_aircraft"] == pytest.approx(summary["validation"][arbiter.NAME]["reward_per_aircraft"])
+    if summary["confidence"] != 0.5:
+        assert row["reward_per_aircraft"] != pytest.approx(summary["validation"]["confidence 0.5"]["reward_per_aircraft"])

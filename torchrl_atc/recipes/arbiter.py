@@ -28,8 +28,12 @@ it is a teacher only: the arbitrator learns to predict its choice from what it s
 
 The result is an ordinary ensemble checkpoint, flown by evaluation as ``ensemble_taught``.
 Outputs in <runs>/ensemble_taught/<reward>/: checkpoint.pt (after every round), the logger's
-files (per round: rows, the share labelled deep MARL, the fit's loss and accuracy, and the
-arbitrator's agreement with the teacher on the days it flew itself), summary.json.
+files (per round: rows so far, the share of this round's labels that name deep MARL, the
+last epoch's mean loss and the accuracy on every row so far, and the arbitrator's agreement
+with the teacher on the days it flew itself, before it fits them), summary.json.
+
+Later rounds fly the arbitrator without its confidence (τ = 0.5, not yet picked), so they visit
+more of deep MARL's states than the deployed arbitrator will: a choice, not tuned.
 """
 
 from __future__ import annotations
@@ -64,6 +68,9 @@ PROG = "python -m torchrl_atc.recipes.arbiter"
 NAME = "ensemble_taught"
 TEACHER_BASE = ACTIONS[SPEED_UP]
 """The teacher weighs its plans against "speed up" every step: the constant KBSF mostly follows."""
+NORM_SCENARIOS = 4
+"""Training scenarios of the random-policy rollouts that fit the KBSF state's observation norm
+(the PPO recipe's default ``--scenarios-per-env``, so both ensembles normalise alike)."""
 
 
 @dataclass
@@ -112,7 +119,7 @@ def train(cfg: Config) -> dict:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     settings = methods.EnvSettings(source=cfg.source, reward=cfg.reward)
-    norms = methods.fit_norms(settings, method, 4, cfg.seed)
+    norms = methods.fit_norms(settings, method, NORM_SCENARIOS, cfg.seed)
     probe = methods.make_env(settings, method, "train", 1, cfg.seed, norms)
     models = method.make_models(probe)
     n_flights = probe.base_env.layout["flights"]
@@ -125,7 +132,7 @@ def train(cfg: Config) -> dict:
     start = time.perf_counter()
     days_of = torch.randperm(SPLITS["train"][1], generator=torch.Generator().manual_seed(cfg.seed))
     days_of = days_of[:cfg.rounds * cfg.days].view(cfg.rounds, cfg.days).tolist()  # the seed picks the days
-    inputs, targets, history = [], [], []
+    inputs, targets, history, first_row = [], [], [], 0
     for r in range(cfg.rounds):
         # Fly new training days, the teacher labelling every choice that matters
         agreed = []
@@ -144,8 +151,13 @@ def train(cfg: Config) -> dict:
                             progress=f"round {r} ({'teacher' if r == 0 else 'arbitrator'}) days")
         env.close()
 
-        # Fit the arbitrator to every row so far
+        # Fit the arbitrator to every row so far: the network goes on from the last round, Adam starts afresh
+        labelled_deep = torch.cat(targets[first_row:]).double().mean().item()  # this round's days only
+        first_row = len(targets)
         x, y = torch.cat(inputs), torch.cat(targets)
+        if len(x) == 0:
+            raise ValueError(f"round {r}: the teacher labelled no aircraft-step (KBSF and deep MARL never proposed "
+                             f"different actions that it chose between): nothing to learn from")
         optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
         order = torch.Generator().manual_seed(cfg.seed + r)
         for _ in tqdm(range(cfg.epochs), desc=f"round {r} epochs", leave=False):
@@ -158,7 +170,7 @@ def train(cfg: Config) -> dict:
                 total += loss.item() * len(rows)
         with torch.no_grad():
             accuracy = (net(x).argmax(-1) == y).double().mean().item()
-        row = {"rows": len(x), "deep_marl_share": y.double().mean().item(), "fit_loss": total / len(x),
+        row = {"rows": len(x), "labelled_deep_share": labelled_deep, "fit_loss": total / len(x),
                "fit_accuracy": accuracy, "day_reward_per_aircraft": days.per_aircraft(n_flights).mean().item(),
                "minutes": (time.perf_counter() - start) / 60}
         if r > 0:  # on days it flew itself, before it saw their labels
@@ -201,7 +213,8 @@ def train(cfg: Config) -> dict:
     return summary
 
 
-def _state(models, norms, cfg: Config, method, rounds: int, confidence: float | None) -> dict:
+def _state(models: methods.Models, norms: list, cfg: Config, method: methods.Method, rounds: int,
+           confidence: float | None) -> dict:
     """The checkpoint: an ensemble's (evaluation loads its actor and norms), with the rounds
     done and the confidence the actor's bias carries (None: not picked yet, τ = 0.5)."""
     return {"actor": models.actor.state_dict(), "norms": checkpoint.norms_state(norms), "rounds": rounds,
