@@ -34,7 +34,7 @@ def test_the_teacher_labels_only_the_choices_that_matter_and_it_can_judge():
     # 4: deep's; 5: an empty slot
     assert where.tolist() == [[False, True, True, False, True, False]]
     assert target[where].tolist() == [0, 1, 1]
-    assert PlannerArbiter()(td).get(ARBITER_ACTION).tolist() == [[0, 0, 1, 0, 1, 1]]  # empty slots are masked later
+    assert PlannerArbiter()(td).get(ARBITER_ACTION).tolist() == [[0, 0, 1, 0, 1, 0]]  # KBSF wherever it says nothing
 
 
 def test_the_confidence_hands_deep_marl_exactly_the_aircraft_above_it():

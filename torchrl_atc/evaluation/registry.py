@@ -82,14 +82,13 @@ def _kbsf(target: Target):
     return target.env(), KBSFPolicy.load(target.run("kbsf").policy)
 
 
-def _trained(name: str, method: str | None = None):
-    """The run ``name`` of a PPO-recipe ``method`` (``name`` by default; the taught arbitrator's
-    run holds an ensemble)."""
+def _trained(name: str):
+    """The run ``name`` of a trained method, rebuilt as :data:`BUILT_AS` says."""
     def build(target: Target):
         from torchrl_atc.training import methods
 
         run = target.run(name)
-        built = methods.build(method or name, target.runs, target.preset, **methods.parts_of(run))
+        built = methods.build(BUILT_AS.get(name, name), target.runs, target.preset, **methods.parts_of(run))
         settings = methods.EnvSettings(source=target.source, reward=target.preset)
         return methods.load_trained(settings, built, run, target.split, list(target.scenarios))
     return build
@@ -106,7 +105,7 @@ METHODS: dict[str, Callable[[Target], tuple[EnvBase, TensorDictModuleBase]]] = {
     "ppo": _trained("ppo"),
     "ddmarl": _trained("ddmarl"),
     "ensemble": _trained("ensemble"),
-    "ensemble_taught": _trained("ensemble_taught", "ensemble"),  # the arbitrator taught by the planner
+    "ensemble_taught": _trained("ensemble_taught"),  # the arbitrator taught by the planner
 }
 """name → (target → (environment, policy))."""
 
@@ -123,6 +122,9 @@ PAIRED = (("ensemble", "kbsf"), ("ensemble", "ppo"), ("ensemble", "speed_up"), (
 """The paired comparisons that reports give, where both methods were flown."""
 
 
+BUILT_AS = {"ensemble_taught": "ensemble"}
+"""Runs whose checkpoint holds another method's models (``training.methods.build``'s name):
+the taught arbitrator's run is an ensemble's, only trained otherwise."""
 TRAINED_BY = {"kbsf": "kbsf", "ppo": "ppo", "ddmarl": "ppo", "ensemble": "ppo", "ensemble_taught": "arbiter"}
 """The methods that need a training run, in the order they are trained (the ensembles need
 the kbsf and ppo runs), and the recipe of each: ``torchrl-atc train METHOD`` runs it."""
@@ -137,7 +139,7 @@ def run_files(method: str, runs: Path, preset: str) -> list[tuple[Path, str]]:
 
     if method == "kbsf":
         return [(RunDir(runs, "kbsf", preset).policy, "kbsf")]
-    if method in ("ensemble", "ensemble_taught"):
+    if BUILT_AS.get(method, method) == "ensemble":
         run = RunDir(runs, method, preset)
         parts = parts_of(run)
         return [(Path(parts.get("kbsf_policy", RunDir(runs, "kbsf", preset).policy)), "kbsf"),

@@ -72,17 +72,17 @@ class ChooseAction(TensorDictModuleBase):
 
 
 class PlannerArbiter(TensorDictModuleBase):
-    """The arbitrator's teacher: ("aircraft", "arbiter_action") = 1 (deep MARL) where the
-    planner (("aircraft", "plan"), an ``ATCEnv`` with ``plan_horizon``) takes deep MARL's
-    proposal and not KBSF's, else 0 (KBSF). It reads the simulator's future: a teacher for
-    training, never a policy to evaluate."""
+    """The arbitrator's teacher: ("aircraft", "arbiter_action") = 1 (deep MARL) where
+    :func:`teacher_targets` names deep MARL's proposal, else 0 (KBSF). It reads the
+    simulator's future (("aircraft", "plan"), an ``ATCEnv`` with ``plan_horizon``): a teacher
+    for training, never a policy to evaluate."""
 
-    in_keys = [PLAN, KBSF_ACTION, DEEP_ACTION]
+    in_keys = [PLAN, KBSF_ACTION, DEEP_ACTION, MASK]
     out_keys = [ARBITER_ACTION]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        plan, kbsf, deep = tensordict.get(PLAN), tensordict.get(KBSF_ACTION), tensordict.get(DEEP_ACTION)
-        return tensordict.set(ARBITER_ACTION, ((plan == deep) & (plan != kbsf)).long())
+        where, target = teacher_targets(tensordict)
+        return tensordict.set(ARBITER_ACTION, where * target)
 
 
 def teacher_targets(tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:

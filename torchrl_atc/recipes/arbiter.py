@@ -2,7 +2,7 @@
 addition to the paper's Algorithm 2).
 
     torchrl-atc train ensemble_taught --reward low   # after train kbsf and train ppo
-    torchrl-atc train ensemble_taught --quick        # about a minute
+    torchrl-atc train ensemble_taught --quick        # about a minute and a half
 
 ``torchrl-atc train ensemble_taught`` runs this recipe as ``python -m torchrl_atc.recipes.arbiter``.
 
@@ -45,7 +45,6 @@ import time
 from dataclasses import asdict, dataclass
 
 import torch
-from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
@@ -104,8 +103,8 @@ class Config:
 
 
 QUICK = dict(rounds=2, days=2, epochs=10, confidences=[0.5, 0.99], validation_scenarios=2)
-"""The budget of ``--quick``: about a minute."""
-PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
+"""The budget of ``--quick``: about a minute and a half (87 s on the 2-core development machine)."""
+PRESETS = {"quick": (QUICK, "a budget that runs in about a minute and a half")}
 
 
 def train(cfg: Config) -> dict:
@@ -126,8 +125,7 @@ def train(cfg: Config) -> dict:
     probe.close()
     net = models.actor.module[0].module  # the arbitrator's logits over (KBSF, deep MARL)
     kbsf, deep = models.frozen["kbsf"], models.frozen["deep"]
-    taught = TensorDictSequential(kbsf, deep, ensemble.Proposals(methods.KBSF_OBSERVATION, methods.ARBITER_OBSERVATION),
-                                  ensemble.PlannerArbiter(), ensemble.ChooseAction())
+    taught = methods.ensemble_policy(kbsf, deep, ensemble.PlannerArbiter())
 
     start = time.perf_counter()
     days_of = torch.randperm(SPLITS["train"][1], generator=torch.Generator().manual_seed(cfg.seed))

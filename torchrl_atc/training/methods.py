@@ -164,10 +164,16 @@ def _ensemble_models(kbsf_path: str, deep_checkpoint: str, env) -> Models:
     arbiter = categorical_actor(mlp(kbsf_dim + 2 * N_ACTIONS, 2), in_keys=[ARBITER_OBSERVATION],
                                 action_key=ARBITER_ACTION, log_prob_key=(GROUP, "arbiter_log_prob"))
     critic = ValueOperator(mlp(kbsf_dim, 1), in_keys=[KBSF_OBSERVATION], out_keys=[KEYS["value"]])
-    policy = TensorDictSequential(kbsf, deep, Proposals(KBSF_OBSERVATION, ARBITER_OBSERVATION), arbiter,
-                                  ChooseAction())
-    return Models(policy=policy, actor=arbiter, critic=critic, action_key=ARBITER_ACTION,
+    return Models(policy=ensemble_policy(kbsf, deep, arbiter), actor=arbiter, critic=critic, action_key=ARBITER_ACTION,
                   log_prob_key=(GROUP, "arbiter_log_prob"), frozen={"kbsf": kbsf, "deep": deep})
+
+
+def ensemble_policy(kbsf: TensorDictModuleBase, deep: TensorDictModuleBase,
+                    arbiter: TensorDictModuleBase) -> TensorDictSequential:
+    """The ensemble's policy: both sub-policies' proposals, the arbitrator's input (the KBSF
+    state and both proposals), its choice (``arbiter``: the trained one, or a teacher), and
+    the chosen action in ("aircraft", "action")."""
+    return TensorDictSequential(kbsf, deep, Proposals(KBSF_OBSERVATION, ARBITER_OBSERVATION), arbiter, ChooseAction())
 
 
 def ensemble(kbsf_policy: str | Path, deep_checkpoint: str | Path) -> Method:
