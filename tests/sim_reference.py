@@ -1,17 +1,33 @@
-"""Whole ELSA scenarios flown with seeded random policies, reduced to digests of every array
-the simulator returns: the reference that a change of the simulator's code must reproduce
+"""Whole ELSA scenarios flown with seeded random policies, reduced to digests and sums of every
+array the simulator returns: the reference that a change of the simulator's code must reproduce
 (``tests/test_sim_reference.py``).
 
 Three runs: two test scenarios flown alone (one with the default settings, one with the
 horizontal rule alone and the fuel cost centred on the mean speed), and a batch of four
 flown together, with one scenario restarted halfway, the look-ahead, the kinematics and
-the receding-horizon planner asked for along the way. Each field gets one SHA-256 over its
-arrays at every step (dtype, shape and bytes: any changed bit changes it), and each step one
-digest over all fields, to name the first step that differs.
+the receding-horizon planner asked for along the way.
 
-Recorded from main's code before the simulator was rewritten for speed (issue 14):
-``python tests/sim_reference.py`` writes ``tests/data/sim_reference.npz``. Rerun it only for
-a change that is meant to change results, and say so in the commit.
+What is compared, and how exactly:
+
+- every field's dtype and shape at every step, and the values of every integer and boolean
+  field (ids, flags, counts, the planner's actions), through one SHA-256 per field over all
+  steps: any changed bit changes it; and one digest per step over all of these, to name the
+  first step that differs;
+- every floating-point field through two sums over all its values at all steps, a plain one
+  and one weighted by each value's position, each against the sum of the magnitudes: equal to
+  :data:`RTOL` of that. Floating-point values are not compared bit for bit, since they are not
+  the same bits on every CPU: numpy's ``einsum`` takes other SIMD paths (FMA or not, another
+  summation order) on other processors. On an AMD EPYC (AVX2) the neighbour features came out
+  a float32 ulp apart from those recorded on the machine before, at a few values a day,
+  though the code was the same. A change of the simulator's logic moves these sums by far
+  more than :data:`RTOL`, and a changed discrete outcome (who conflicts, who leaves when) changes
+  an exact digest.
+
+Recorded first from main's code (a831978) before the simulator was rewritten for speed (issue
+14), as digests of every field; the rewrite reproduced them bit for bit on that machine. Re-recorded
+with the sums for the floating-point fields at 21cddc6, whose code reproduced every earlier
+digest there: ``python tests/sim_reference.py`` writes ``tests/data/sim_reference.npz``. Rerun it
+only for a change that is meant to change results, and say so in the commit.
 """
 
 from __future__ import annotations
@@ -27,6 +43,13 @@ from torchrl_atc.sim.planning import plan
 
 REFERENCE = Path(__file__).parent / "data" / "sim_reference.npz"
 RUNS = ("alone_default", "alone_horizontal", "batch4")
+RTOL = 1e-10
+"""How far a floating-point field's sums may move, as a share of the sum of its magnitudes. A
+float32 ulp is 6e-8 of one value, and a few of the hundreds of thousands of values of a day
+differ between processors: ~1e-13 of the sums, or ~1,000 such values before the limit. One
+neighbour feature of one aircraft at one step moved by 5 m exceeds it
+(tests/test_sim_reference.py checks both)."""
+
 
 _RESULT = ("steps", "time_s", "waiting", "active", "left", "conflict_pairs", "lost_pairs", "done", "truncated")
 _OBSERVATION = ("ids", "scenario", "flight", "local", "neighbours", "grids")
@@ -35,16 +58,29 @@ _KINEMATIC = ("unit", "altitude_m", "velocity_mps", "speed_mps", "speed_offset_m
 
 
 class _Digests:
-    """One SHA-256 per field over all steps, and one short digest per step over all fields."""
+    """Per field: a SHA-256 over all steps of its dtype, shape and (exact fields) bytes; and, for
+    a floating-point field, [plain sum, weighted sum, sum of magnitudes] of its finite values
+    (where it is not finite is part of its digest). Per step: a short digest over all digests'
+    input, to name the first step that differs."""
 
     def __init__(self):
         self.fields: dict[str, hashlib._Hash] = {}
+        self.sums: dict[str, np.ndarray] = {}
         self.steps: list[int] = []
         self._step = hashlib.sha256()
 
     def add(self, name: str, array: np.ndarray) -> None:
         a = np.ascontiguousarray(array)
-        blob = f"{a.dtype.str}{a.shape}".encode() + a.tobytes()
+        blob = f"{a.dtype.str}{a.shape}".encode()
+        if np.issubdtype(a.dtype, np.floating):
+            finite = np.isfinite(a)
+            blob += np.packbits(finite).tobytes()
+            x = np.where(finite, a, 0).astype(np.float64).reshape(-1)
+            weight = 1.0 + (np.arange(x.size) * 2654435761 % 1024) / 1024.0  # exact, and the same everywhere
+            sums = self.sums.setdefault(name, np.zeros(3))
+            sums += (x.sum(), (weight * x).sum(), 2.0 * np.abs(x).sum())
+        else:
+            blob += a.tobytes()
         self.fields.setdefault(name, hashlib.sha256()).update(blob)
         self._step.update(name.encode() + blob)
 
@@ -60,6 +96,32 @@ class _Digests:
         if r.transition is not None:
             for name in _TRANSITION:
                 self.add(f"transition.{name}", getattr(r.transition, name))
+
+
+def differences(run: str, got: _Digests, reference) -> list[str]:
+    """What in ``got`` differs from the recorded ``run`` (an empty list: nothing), in words."""
+    prefix, sums = f"{run}.field.", f"{run}.sums."
+    expected = {k[len(prefix):]: str(reference[k]) for k in reference.files if k.startswith(prefix)}
+    problems = []
+    if sorted(got.fields) != sorted(expected):
+        problems.append(f"fields {sorted(set(got.fields) ^ set(expected))} are not in both")
+    changed = sorted(name for name, h in got.fields.items() if name in expected and h.hexdigest() != expected[name])
+    if changed:
+        steps = reference[f"{run}.steps"].tolist()
+        first = next((k for k, (a, b) in enumerate(zip(got.steps, steps)) if a != b), None)
+        problems.append(f"fields {changed} differ exactly (dtype, shape, or an exact value), first at step {first}")
+    if len(got.steps) != len(reference[f"{run}.steps"]):
+        problems.append(f"{len(got.steps)} steps flown, {len(reference[f'{run}.steps'])} recorded")
+    recorded = {k[len(sums):]: reference[k] for k in reference.files if k.startswith(sums)}
+    if sorted(got.sums) != sorted(recorded):
+        problems.append(f"floating-point fields {sorted(set(got.sums) ^ set(recorded))} are not in both")
+    for name in sorted(set(got.sums) & set(recorded)):
+        (plain, weighted, scale), (ref_plain, ref_weighted, _) = got.sums[name], recorded[name]
+        moved = max(abs(plain - ref_plain), abs(weighted - ref_weighted))
+        if moved > RTOL * scale:
+            problems.append(f"{name}: sums moved by {moved:.3g}, {moved / max(scale, 1e-300):.2g} of their scale "
+                            f"(allowed {RTOL:g})")
+    return problems
 
 
 def fly(run: str) -> _Digests:
@@ -111,6 +173,8 @@ def record(path: Path = REFERENCE) -> None:
         arrays[f"{run}.steps"] = np.array(d.steps, dtype=np.uint64)
         for name, h in d.fields.items():
             arrays[f"{run}.field.{name}"] = np.array(h.hexdigest())
+        for name, sums in d.sums.items():
+            arrays[f"{run}.sums.{name}"] = sums
     path.parent.mkdir(exist_ok=True)
     np.savez_compressed(path, **arrays)
 

@@ -165,18 +165,15 @@ def test_an_aircraft_flies_the_same_whatever_else_is_flown_with_it(elsa):
 @pytest.mark.parametrize("direct_max", [0, 1 << 40])
 def test_candidate_pairs_from_the_tree_or_all_cosines_reproduce_the_reference(monkeypatch, direct_max):
     # the prediction's candidate pairs come from all pairwise cosines for small days and
-    # from a tree for large ones: either way, every recorded digest is reproduced
-    from sim_reference import REFERENCE, fly
+    # from a tree for large ones: either way, the recorded reference is reproduced
+    from sim_reference import REFERENCE, differences, fly
 
     from torchrl_atc.sim import proximity
 
     monkeypatch.setattr(proximity, "DIRECT_PAIRS_MAX", direct_max)
     reference = np.load(REFERENCE)
     for run in ("alone_default", "batch4"):
-        got = fly(run)
-        prefix = f"{run}.field."
-        assert {name: h.hexdigest() for name, h in got.fields.items()} == {
-            k[len(prefix):]: str(reference[k]) for k in reference.files if k.startswith(prefix)}
+        assert not differences(run, fly(run), reference), run
 
 
 def test_pruned_prediction_equals_the_full_measurement(elsa, monkeypatch):
