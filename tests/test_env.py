@@ -6,6 +6,7 @@ from functools import partial
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ObservationNorm, ParallelEnv, RewardSum, SerialEnv, TransformedEnv, VecNormV2
 from torchrl.envs.utils import check_env_specs
@@ -122,6 +123,41 @@ def test_partial_reset_restarts_only_the_chosen_scenario(make_env):
     assert nxt["time_s"][1] == before["time_s"][1] + 240.0
     kept = before[A, "mask"][1] & nxt[A, "mask"][1]
     assert kept.sum() >= 2 and torch.equal(nxt[A, "flight"][1][kept], before[A, "flight"][1][kept])
+    env.close()
+
+
+def _well_formed(td, device):
+    """Every entry of every nested TensorDict has its batch size as leading dims, on ``device``:
+    what tensordict's validated constructor enforces and ``_new_unsafe`` does not."""
+    for value in td.values():
+        assert value.shape[: td.batch_dims] == td.batch_size and value.device == device
+        if hasattr(value, "batch_size"):
+            _well_formed(value, device)
+
+
+def test_outputs_built_without_validation_are_what_validation_builds(make_env):
+    env = make_env(num_scenarios=2)
+    td = env.reset()
+    for _ in range(20):  # into the day: aircraft in the air, some of them leaving
+        td = env.rand_step(td)["next"]
+    stepped = env.rand_step(td)
+    for out in (td, stepped["next"]):
+        _well_formed(out, env.device)
+        assert out[A].batch_size == (2, env.n_slots) and out[A, "info"].batch_size == (2, env.n_slots)
+        group = TensorDict(out[A].to_dict(), batch_size=out[A].batch_size, device=env.device)  # checks every entry
+        validated = TensorDict(out.exclude(A).to_dict(), batch_size=out.batch_size, device=env.device).set(A, group)
+        assert set(validated.keys(True, True)) == set(out.keys(True, True))
+        assert all(torch.equal(validated[key], out[key]) for key in out.keys(True, True))
+    # outputs of two steps share no memory: a collector may keep both
+    first = stepped["next"]
+    later = env.rand_step(first.clone())["next"]
+    assert later[A, "local"].data_ptr() != first[A, "local"].data_ptr()
+    # an aircraft-level reset only: nothing restarts, and no aircraft is done any more
+    agent_reset = later.clone().set((A, "_reset"), later[A, "mask"].unsqueeze(-1).clone())
+    agent_reset[A, "done"] = agent_reset[A, "_reset"].clone()
+    again = env.reset(agent_reset)
+    assert torch.equal(again["time_s"], later["time_s"]) and torch.equal(again[A, "local"], later[A, "local"])
+    assert not again[A, "done"].any()
     env.close()
 
 

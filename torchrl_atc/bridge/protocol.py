@@ -73,6 +73,8 @@ _HEADER = struct.Struct("<4sHHII")
 _ARRAY_HEAD = struct.Struct("<HBB")
 _DTYPES = [np.dtype(d) for d in ("<i1", "<i2", "<i4", "<i8", "<u1", "<f4", "<f8", "|b1")]
 _DTYPE_CODE = {d: i for i, d in enumerate(_DTYPES)}
+_ARRAY_HEADS = [struct.Struct(f"<HBB{n}Q") for n in range(MAX_NDIM + 1)]  # an array's head and shape
+_PADDING = [b"\0" * n for n in range(8)]
 
 
 class ProtocolError(ValueError):
@@ -144,7 +146,10 @@ def encode(msg: Message) -> bytes:
 def frame_parts(msg: Message) -> tuple[list, int]:
     """The pieces of ``msg``'s frame, in order, and its size in bytes: what :func:`encode`
     joins, or what :class:`~torchrl_atc.bridge.shared_memory.ReplyArena` writes into shared
-    memory. An array's piece is a byte view of it, not a copy."""
+    memory. An array's piece is a byte view of it, not a copy.
+
+    A STEP reply carries about twenty arrays, each step: the loop here is kept to a few
+    C-level calls per array (a compiled header per dimension count, the array's own buffer)."""
     meta = json.dumps(msg.meta, separators=(",", ":")).encode()
     if len(meta) > MAX_META_BYTES:
         raise ProtocolError(f"meta of {len(meta)} bytes exceeds {MAX_META_BYTES}")
@@ -154,18 +159,23 @@ def frame_parts(msg: Message) -> tuple[list, int]:
     size = _HEADER.size + len(meta)
     for name, array in msg.arrays.items():
         a = np.asarray(array)
-        dtype = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
-        if dtype not in _DTYPE_CODE:
+        code = _DTYPE_CODE.get(a.dtype)
+        if code is None and a.dtype.byteorder == ">":  # the same values, little-endian
+            code = _DTYPE_CODE.get(a.dtype.newbyteorder("<"))
+            a = a if code is None else a.astype(_DTYPES[code])
+        if code is None:
             raise ProtocolError(f"array {name!r} has unsupported dtype {a.dtype}")
         if a.ndim > MAX_NDIM:
             raise ProtocolError(f"array {name!r} has {a.ndim} dimensions, more than {MAX_NDIM}")
-        data = np.ascontiguousarray(a, dtype=dtype).reshape(-1).view(np.uint8)
+        if not a.flags.c_contiguous:
+            a = np.ascontiguousarray(a)
         name_b = name.encode()
-        head = _ARRAY_HEAD.pack(len(name_b), _DTYPE_CODE[dtype], a.ndim) + struct.pack(f"<{a.ndim}Q", *a.shape) + name_b
+        head = _ARRAY_HEADS[a.ndim].pack(len(name_b), code, a.ndim, *a.shape) + name_b
         size += len(head)
         pad = -size % 8
-        parts += [head, b"\0" * pad, data]
-        size += pad + data.nbytes
+        data = memoryview(a).cast("B") if a.size else b""
+        parts += [head, _PADDING[pad], data]
+        size += pad + a.nbytes
     if size > MAX_FRAME_BYTES:
         raise ProtocolError(f"frame of {size} bytes exceeds {MAX_FRAME_BYTES}")
     return parts, size
@@ -176,10 +186,11 @@ def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYT
 
     The arrays view ``frame``'s memory: writable if it is a bytearray, read-only else."""
     buf = memoryview(frame)
-    if len(buf) > max_bytes:
-        raise ProtocolError(f"frame of {len(buf)} bytes exceeds the limit of {max_bytes}")
-    if len(buf) < _HEADER.size:
-        raise ProtocolError(f"frame of {len(buf)} bytes is shorter than the {_HEADER.size}-byte header")
+    end = len(buf)
+    if end > max_bytes:
+        raise ProtocolError(f"frame of {end} bytes exceeds the limit of {max_bytes}")
+    if end < _HEADER.size:
+        raise ProtocolError(f"frame of {end} bytes is shorter than the {_HEADER.size}-byte header")
     magic, version, kind, meta_len, n_arrays = _HEADER.unpack_from(buf, 0)
     if magic != MAGIC:
         raise ProtocolError(f"bad magic {bytes(magic)!r}, expected {MAGIC!r}")
@@ -190,10 +201,10 @@ def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYT
     if meta_len > MAX_META_BYTES or n_arrays > MAX_ARRAYS:
         raise ProtocolError(f"meta of {meta_len} bytes or {n_arrays} arrays exceed the limits")
     pos = _HEADER.size
-    if pos + meta_len > len(buf):
+    if pos + meta_len > end:
         raise ProtocolError("frame truncated inside its meta")
     try:
-        meta = json.loads(bytes(buf[pos : pos + meta_len]).decode()) if meta_len else {}
+        meta = json.loads(str(buf[pos : pos + meta_len], "utf-8")) if meta_len else {}
     except (ValueError, RecursionError) as exc:  # bad UTF-8 or JSON, or past Python's int-digit / nesting limits
         raise ProtocolError(f"meta is not UTF-8 JSON: {exc}") from None
     if not isinstance(meta, dict):
@@ -201,36 +212,34 @@ def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYT
     pos += meta_len
     arrays = {}
     for index in range(n_arrays):
-        if pos + _ARRAY_HEAD.size > len(buf):
+        if pos + _ARRAY_HEAD.size > end:
             raise ProtocolError(f"frame truncated in the header of array {index}")
         name_len, code, ndim = _ARRAY_HEAD.unpack_from(buf, pos)
-        pos += _ARRAY_HEAD.size
         if code >= len(_DTYPES) or ndim > MAX_NDIM:
             raise ProtocolError(f"array {index} has dtype code {code} or {ndim} dimensions, not allowed")
-        if pos + 8 * ndim + name_len > len(buf):
+        name_at = pos + _ARRAY_HEAD.size + 8 * ndim
+        if name_at + name_len > end:
             raise ProtocolError(f"frame truncated in the header of array {index}")
-        shape = struct.unpack_from(f"<{ndim}Q", buf, pos)
-        pos += 8 * ndim
+        shape = _ARRAY_HEADS[ndim].unpack_from(buf, pos)[3:]
         try:
-            name = bytes(buf[pos : pos + name_len]).decode()
+            name = str(buf[name_at : name_at + name_len], "utf-8")
         except UnicodeDecodeError:
             raise ProtocolError(f"array {index} has a name that is not UTF-8") from None
         if name in arrays:
             raise ProtocolError(f"array {name!r} appears twice")
-        pos += name_len
+        pos = name_at + name_len
         pos += -pos % 8
         dtype = _DTYPES[code]
-        count = math.prod(shape)
-        nbytes = count * dtype.itemsize
-        if nbytes > len(buf) - pos:
+        nbytes = math.prod(shape) * dtype.itemsize
+        if nbytes > end - pos:
             raise ProtocolError(f"array {name!r} of shape {shape} runs past the end of the frame")
         try:
-            arrays[name] = np.frombuffer(buf, dtype=dtype, count=count, offset=pos).reshape(shape)
-        except ValueError:  # no elements, but a dimension numpy cannot hold (e.g. (0, 2**63))
+            arrays[name] = np.ndarray(shape, dtype, buf, pos)
+        except (ValueError, TypeError):  # no elements, but a dimension numpy cannot hold (e.g. (0, 2**63))
             raise ProtocolError(f"array {name!r} has an impossible shape {shape}") from None
         pos += nbytes
-    if pos != len(buf):
-        raise ProtocolError(f"{len(buf) - pos} stray bytes after the last array")
+    if pos != end:
+        raise ProtocolError(f"{end - pos} stray bytes after the last array")
     return Message(kind, meta, arrays)
 
 

@@ -110,11 +110,16 @@ def _env_day(env) -> tuple[float, int, int]:
 
     The actions are drawn from the action spec's one leaf, what ``EnvBase.rand_step`` draws,
     without its walk through the whole spec (~0.1 ms a step): the simulator alone gets a plain
-    numpy draw, so both sides pay only for a draw, not for TorchRL's spec machinery."""
+    numpy draw, so both sides pay only for a draw, not for TorchRL's spec machinery.
+
+    Each step is what TorchRL's own loops do per step (``EnvBase.rollout`` and the data
+    collectors): ``env.step``, then the environment's cached ``_StepMDP``, which moves
+    ``"next"`` to the root knowing the keys (the free function ``step_mdp`` works them out
+    again at every call, ~50 µs more a step here)."""
     import torch
-    from torchrl.envs.utils import step_mdp
 
     torch.manual_seed(0)
+    step_mdp = env._step_mdp
     action = env.full_action_spec[GROUP, "action"]
     start = time.perf_counter()
     td = env.reset()

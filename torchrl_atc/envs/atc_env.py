@@ -56,6 +56,7 @@ from torchrl_atc.keys import GROUP, N_ACTIONS, REWARD
 from torchrl_atc.sim.session import SessionConfig
 
 BACKENDS = ("spawn", "connect", "inproc")
+_CPU = torch.device("cpu")
 
 
 def open_session(backend: str, url: str | None, timeout_s: float):
@@ -160,7 +161,7 @@ class ATCEnv(EnvBase):
         self.n_slots = self.n_agents = self.layout["slots"]
         self.group_map = {GROUP: [f"{GROUP}_{i}" for i in range(self.n_agents)]}
         self.max_steps = self.layout["sim_config"]["max_steps"]
-        self._last: TensorDictBase | None = None
+        self._reply: tuple[dict, bool] | None = None  # the last reset's or step's reply, and which it was
         self._make_specs()
 
     # ------------------------------------------------------------------ specs
@@ -226,20 +227,18 @@ class ATCEnv(EnvBase):
         which = None
         if tensordict is not None and "_reset" in tensordict.keys():
             which = tensordict.get("_reset").reshape(-1).cpu().numpy()
-        elif tensordict is not None and self._last is not None:
+        elif tensordict is not None and self._reply is not None:
             # only aircraft-level "_reset" signals (aircraft that left): nothing to restart
-            return self._last.clone().update(self._no_agent_done())
+            return self._to_tensordict(*self._reply).exclude(REWARD).update(self._no_agent_done())
         out = self._session.reset(which)
-        td = self._to_tensordict(out, step=False)
-        self._last = td
-        return td
+        self._reply = out, False
+        return self._to_tensordict(out, step=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get((GROUP, "action")).cpu().numpy().astype(np.int8)
         out = self._session.step(action)
-        td = self._to_tensordict(out, step=True)
-        self._last = td.exclude(REWARD)
-        return td
+        self._reply = out, True  # kept as numpy: an output TensorDict is only rebuilt when asked for
+        return self._to_tensordict(out, step=True)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
@@ -251,17 +250,18 @@ class ATCEnv(EnvBase):
         uint8 array. Aircraft that lost separation in the last step are red."""
         if mode != "rgb_array":
             raise ValueError(f"ATCEnv renders mode='rgb_array' only (no screen), got {mode!r}")
-        if self._last is None:
+        if self._reply is None:
             raise RuntimeError("reset the environment before rendering it")
         from torchrl_atc.maps import clock, traffic_rgb_array
 
-        group = self._last[GROUP][scenario]
+        last = self._to_tensordict(*self._reply)
+        group = last[GROUP][scenario]
         mask, local = group["mask"], group["local"][group["mask"]].double()
         column = {name: i for i, name in enumerate(self.layout["local_features"])}
         heading = torch.atan2(local[:, column["heading_sin"]], local[:, column["heading_cos"]])
         conflict = group["info", "events"][mask][:, self.layout["events"].index("conflict")] > 0
-        title = (f"{self.layout['source']} · {self.session_config.split} scenario {int(self._last['scenario'][scenario])}"
-                 f" · {clock(self._last['time_s'][scenario])} UTC · {int(mask.sum())} aircraft")
+        title = (f"{self.layout['source']} · {self.session_config.split} scenario {int(last['scenario'][scenario])}"
+                 f" · {clock(last['time_s'][scenario])} UTC · {int(mask.sum())} aircraft")
         return traffic_rgb_array(torch.rad2deg(local[:, column["lat_rad"]]).numpy(),
                                  torch.rad2deg(local[:, column["lon_rad"]]).numpy(), conflict.numpy(),
                                  heading_deg=torch.rad2deg(heading).numpy(), title=title,
@@ -273,58 +273,58 @@ class ATCEnv(EnvBase):
 
     # -------------------------------------------------------------- internals
     def _to_tensordict(self, out: dict, step: bool) -> TensorDictBase:
+        """The session's reply as the environment's output TensorDict, in one pass.
+
+        Every array is shaped in numpy (views, no copies) and wrapped by ``torch.from_numpy``;
+        the TensorDicts are built with ``TensorDict._new_unsafe``, without tensordict's
+        per-entry validation (what TorchRL's own gym and brax wrappers do). The layout is
+        fixed by the specs, and tests/test_env.py checks the result against the validated
+        construction. On another device than the CPU the whole TensorDict moves at once."""
         b, s = self.batch_size[0], self.n_slots
-
-        def t(name):
-            return torch.from_numpy(out[name]).to(self.device)
-
+        t = torch.from_numpy
+        column = (b, s, 1)
         # numpy's concatenation, not torch.cat: over all of Europe ([1, 1027, 66]) torch.cat took
         # 2-7 ms with two threads on a busy 2-core machine (11 µs with one), numpy 29 µs
         flat = np.concatenate([out["local"], out["neighbours"].reshape(b, s, -1), out["grids"].reshape(b, s, -1)], axis=-1)
+        if step:
+            done, terminated = out["agent_done"].reshape(column), out["agent_terminated"].reshape(column)
+            truncated, terms, events = done & ~terminated, out["reward_terms"], out["events"]
+        else:
+            done = terminated = truncated = np.zeros(column, dtype=bool)
+            terms = np.zeros((b, s, len(self.layout["reward_terms"])), dtype=np.float32)
+            events = np.zeros((b, s, len(self.layout["events"])), dtype=np.float32)
         group = {
-            "observation": torch.from_numpy(flat).to(self.device),
-            "local": t("local"),
-            "neighbours": t("neighbours"),
-            "grids": t("grids"),
-            "mask": t("mask"),
-            "flight": t("flight"),
+            "observation": t(flat),
+            "local": t(out["local"]),
+            "neighbours": t(out["neighbours"]),
+            "grids": t(out["grids"]),
+            "mask": t(out["mask"]),
+            "flight": t(out["flight"]),
+            "info": TensorDict._new_unsafe({"reward_terms": t(terms), "events": t(events)},
+                                           batch_size=torch.Size((b, s)), device=_CPU),
+            "done": t(done),
+            "terminated": t(terminated if step else terminated.copy()),  # distinct tensors, as a
+            "truncated": t(truncated if step else truncated.copy()),  # step's: a user may edit one
         }
         if step:
-            done, terminated = t("agent_done").unsqueeze(-1), t("agent_terminated").unsqueeze(-1)
-            group.update(
-                reward=t("reward").unsqueeze(-1),
-                info={"reward_terms": t("reward_terms"), "events": t("events")},
-                done=done,
-                terminated=terminated,
-                truncated=done & ~terminated,
-            )
-        else:
-            no_done = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)
-            group.update(
-                info={
-                    "reward_terms": torch.zeros(b, s, len(self.layout["reward_terms"]), device=self.device),
-                    "events": torch.zeros(b, s, len(self.layout["events"]), device=self.device),
-                },
-                done=no_done,
-                terminated=no_done.clone(),
-                truncated=no_done.clone(),
-            )
+            group["reward"] = t(out["reward"].reshape(column))
         if self.with_lookahead:
-            group["lookahead"] = t("lookahead")
+            group["lookahead"] = t(out["lookahead"])
         if self.session_config.plan_horizon > 0:
-            group["plan"] = t("plan")
-        return TensorDict(
+            group["plan"] = t(out["plan"])
+        td = TensorDict._new_unsafe(
             {
-                GROUP: TensorDict(group, batch_size=(b, s), device=self.device),
-                "scenario": t("scenario"),
-                "time_s": t("time_s").unsqueeze(-1),
-                "done": t("done").unsqueeze(-1),
-                "terminated": t("terminated").unsqueeze(-1),
-                "truncated": t("truncated").unsqueeze(-1),
+                GROUP: TensorDict._new_unsafe(group, batch_size=torch.Size((b, s)), device=_CPU),
+                "scenario": t(out["scenario"]),
+                "time_s": t(out["time_s"].reshape(b, 1)),
+                "done": t(out["done"].reshape(b, 1)),
+                "terminated": t(out["terminated"].reshape(b, 1)),
+                "truncated": t(out["truncated"].reshape(b, 1)),
             },
-            batch_size=(b,),
-            device=self.device,
+            batch_size=self.batch_size,
+            device=_CPU,
         )
+        return td if self.device == _CPU else td.to(self.device, non_blocking=True)
 
     def _no_agent_done(self) -> TensorDict:
         b, s = self.batch_size[0], self.n_slots

@@ -303,12 +303,13 @@ class Session:
     def _atomic(self, what: str):
         """Undo everything the block changed if it raises: a RESET or STEP happens whole or
         not at all, and after an error the session is exactly where it was."""
-        started = self._result is not None
+        started, draws = self._result is not None, what == "reset"  # only a reset draws scenarios
         saved = dict(vars(self))
-        sim = self.sim.snapshot(every_array=what == "reset")
+        sim = self.sim.snapshot(every_array=draws)
         slots = self.slot_map.snapshot() if started else None
-        index = self.scenario_index.copy() if started else None
-        queue, rng = list(self._queue), self._rng.bit_generator.state
+        if draws:
+            index = self.scenario_index.copy() if started else None
+            queue, rng = list(self._queue), self._rng.bit_generator.state
         try:
             yield
         except Exception as exc:
@@ -316,8 +317,10 @@ class Session:
             self.sim.restore(sim)
             if started:
                 self.slot_map.restore(slots)
-                self.scenario_index = index
-            self._queue, self._rng.bit_generator.state = queue, rng
+            if draws:
+                if started:
+                    self.scenario_index = index
+                self._queue, self._rng.bit_generator.state = queue, rng
             if isinstance(exc, SlotsExhaustedError):
                 raise SlotsExhaustedError(f"{exc}; the {what} was not applied (the session is where it was)") from None
             raise

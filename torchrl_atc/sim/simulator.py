@@ -189,9 +189,10 @@ class Simulator:
         request that failed after the simulator moved). Enough for undoing a :meth:`step`, a
         copy of four [B·F] arrays; ``every_array`` copies all, for undoing a partial reset."""
         state = dict(vars(self))
-        for name, value in state.items():
-            if isinstance(value, np.ndarray) and (every_array or name in self._WRITTEN_IN_PLACE):
-                state[name] = value.copy()
+        copied = [name for name, value in state.items() if isinstance(value, np.ndarray)] if every_array \
+            else self._WRITTEN_IN_PLACE
+        for name in copied:
+            state[name] = state[name].copy()
         return state
 
     def restore(self, state: dict) -> None:

@@ -48,21 +48,22 @@ class SlotMap:
         new = ids[slots < 0]
         if len(new):
             scenario = new // self.n_flights
-            free_s, free_slot = np.nonzero(self.owner < 0)  # row-major: by scenario, then slot
-            # k-th newcomer of a scenario takes that scenario's k-th free slot
-            first_new = np.searchsorted(scenario, scenario, side="left")
-            rank = np.arange(len(new)) - first_new
-            n_free = np.bincount(free_s, minlength=self.n_scenarios)
-            short = rank >= n_free[scenario]
-            if short.any():
+            # numpy's methods, not its functions: this runs at every step (~1.5 µs less a call)
+            free = (self.owner < 0).ravel().nonzero()[0]  # b·S + slot, sorted: by scenario, then slot
+            # the k-th newcomer of a scenario takes that scenario's k-th free slot
+            rank = np.arange(len(new)) - scenario.searchsorted(scenario)
+            row_start = scenario * self.n_slots
+            at = free.searchsorted(row_start) + rank
+            chosen = free.take(at, mode="clip") if len(free) else at
+            short = (at >= len(free)) | (chosen // self.n_slots != scenario)
+            if np.count_nonzero(short):
                 b = int(scenario[short][0])
                 need = int(np.sum(scenario == b)) + int(np.sum(self.owner[b] >= 0))
                 raise SlotsExhaustedError(
                     f"scenario {b} needs {need} aircraft slots but has {self.n_slots}; "
                     f"create the environment with more slots (slots=...)"
                 )
-            first_free = np.concatenate(([0], np.cumsum(n_free)[:-1]))
-            chosen = free_slot[first_free[scenario] + rank]
+            chosen -= row_start
             self.owner[scenario, chosen] = new
             self.slot_of[new] = chosen
             slots = self.slot_of[ids]
