@@ -108,8 +108,9 @@ def _env_day(env) -> tuple[float, int, int]:
     """One day through ``env``: reset, then random actions until every scenario of the batch
     has ended once. Returns seconds, steps and aircraft-steps.
 
-    The actions are drawn from the action spec's one leaf, what ``EnvBase.rand_step`` draws,
-    without its walk through the whole spec (~0.1 ms a step): the simulator alone gets a plain
+    The actions are uniform over the action spec's categories, drawn by ``torch.randint`` in
+    its shape, what ``EnvBase.rand_step`` draws without its walk through the whole spec (~0.1
+    ms a step) and the leaf's own ``rand`` (~6 µs more than the draw): the simulator alone gets a plain
     numpy draw, so both sides pay only for a draw, not for TorchRL's spec machinery.
 
     Each step is what TorchRL's own loops do per step (``EnvBase.rollout`` and the data
@@ -121,13 +122,14 @@ def _env_day(env) -> tuple[float, int, int]:
     torch.manual_seed(0)
     step_mdp = env._step_mdp
     action = env.full_action_spec[GROUP, "action"]
+    n, shape = action.space.n, action.shape
     start = time.perf_counter()
     td = env.reset()
     ended = torch.zeros(env.batch_size, dtype=torch.bool)
     steps = agent_steps = 0
     while not ended.all():
         agent_steps += int(td.get(MASK).sum())
-        td.set((GROUP, "action"), action.rand())
+        td.set((GROUP, "action"), torch.randint(n, shape))
         td = env.step(td)
         ended |= td.get(("next", "done")).reshape(-1)
         td = step_mdp(td)
