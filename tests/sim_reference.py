@@ -9,24 +9,27 @@ the receding-horizon planner asked for along the way.
 
 What is compared, and how exactly:
 
-- every field's dtype and shape at every step, and the values of every integer and boolean
-  field (ids, flags, counts, the planner's actions), through one SHA-256 per field over all
-  steps: any changed bit changes it; and one digest per step over all of these, to name the
-  first step that differs;
-- every floating-point field through two sums over all its values at all steps, a plain one
-  and one weighted by each value's position, each against the sum of the magnitudes: equal to
-  :data:`RTOL` of that. Floating-point values are not compared bit for bit, since they are not
-  the same bits on every CPU: numpy's ``einsum`` takes other SIMD paths (FMA or not, another
-  summation order) on other processors. On an AMD EPYC (AVX2) the neighbour features came out
-  a float32 ulp apart from those recorded on the machine before, at a few values a day,
-  though the code was the same. A change of the simulator's logic moves these sums by far
-  more than :data:`RTOL`, and a changed discrete outcome (who conflicts, who leaves when) changes
-  an exact digest.
+- every field's dtype and shape at every step, and bit for bit the values of every integer and
+  boolean field (ids, flags, counts, the planner's actions) and of the floating-point fields
+  that are computed exactly (:data:`EXACT_FLOATS`: the clock, the occupancy counts), through
+  one SHA-256 per field over all steps: any changed bit changes it; and one digest per step over
+  all of these, to name the first step that differs; where a floating-point value is NaN, +inf
+  or -inf is part of the digest too;
+- every other floating-point field column by column (its last axis: one feature of the
+  observation, one reward term, one vector component), through two sums over all its values at
+  all steps, a plain one and one weighted by each value's position in the stream, each against
+  the column's sum of magnitudes: equal to :data:`RTOL` of that. These are not compared bit for
+  bit, since they are not the same bits on every CPU: numpy's ``einsum`` takes other SIMD paths
+  (FMA or not, another summation order) on other processors. On an AMD EPYC (AVX2) the
+  neighbour features came out a float32 ulp apart from those recorded on the machine before, at
+  a few values a day, though the code was the same. A change of the simulator's logic moves a
+  column's sums by far more than :data:`RTOL`, and a changed discrete outcome (who conflicts,
+  who leaves when) changes an exact digest.
 
 Recorded first from main's code (a831978) before the simulator was rewritten for speed (issue
 14), as digests of every field; the rewrite reproduced them bit for bit on that machine. Re-recorded
-with the sums for the floating-point fields at 21cddc6, whose code reproduced every earlier
-digest there: ``python tests/sim_reference.py`` writes ``tests/data/sim_reference.npz``. Rerun it
+with the columns' sums for the floating-point fields at 21cddc6, whose code reproduced every
+earlier digest on the machine before; here, the 47 exact fields' digests are the old ones: ``python tests/sim_reference.py`` writes ``tests/data/sim_reference.npz``. Rerun it
 only for a change that is meant to change results, and say so in the commit.
 """
 
@@ -43,12 +46,14 @@ from torchrl_atc.sim.planning import plan
 
 REFERENCE = Path(__file__).parent / "data" / "sim_reference.npz"
 RUNS = ("alone_default", "alone_horizontal", "batch4")
-RTOL = 1e-10
-"""How far a floating-point field's sums may move, as a share of the sum of its magnitudes. A
-float32 ulp is 6e-8 of one value, and a few of the hundreds of thousands of values of a day
-differ between processors: ~1e-13 of the sums, or ~1,000 such values before the limit. One
-neighbour feature of one aircraft at one step moved by 5 m exceeds it
-(tests/test_sim_reference.py checks both)."""
+RTOL = 1e-9
+"""How far a column's sums may move, as a share of the sum of its magnitudes. A float32 ulp is
+6e-8 of one value, and of the ~12,000-50,000 values of a column a day, a few differ between
+processors: ~1e-11 of the sums, ~100 such values before the limit. One latitude moved by 1e-4
+rad (600 m) at one step exceeds it, and so does one neighbour's distance moved by 5 m
+(tests/test_sim_reference.py checks such cases)."""
+EXACT_FLOATS = frozenset({"time_s", "observation.grids"})
+"""Floating-point fields computed exactly (a clock of float64 sums, counts), compared bit for bit."""
 
 
 _RESULT = ("steps", "time_s", "waiting", "active", "left", "conflict_pairs", "lost_pairs", "done", "truncated")
@@ -59,26 +64,34 @@ _KINEMATIC = ("unit", "altitude_m", "velocity_mps", "speed_mps", "speed_offset_m
 
 class _Digests:
     """Per field: a SHA-256 over all steps of its dtype, shape and (exact fields) bytes; and, for
-    a floating-point field, [plain sum, weighted sum, sum of magnitudes] of its finite values
-    (where it is not finite is part of its digest). Per step: a short digest over all digests'
-    input, to name the first step that differs."""
+    another floating-point field, per column [plain sum, weighted sum, sum of magnitudes] of its
+    finite values (where it is NaN, +inf or -inf is part of its digest). Per step: a short digest
+    over all digests' input, to name the first step that differs."""
 
     def __init__(self):
         self.fields: dict[str, hashlib._Hash] = {}
         self.sums: dict[str, np.ndarray] = {}
         self.steps: list[int] = []
+        self._seen: dict[str, int] = {}  # rows of each field so far: the weights' positions
         self._step = hashlib.sha256()
 
     def add(self, name: str, array: np.ndarray) -> None:
         a = np.ascontiguousarray(array)
         blob = f"{a.dtype.str}{a.shape}".encode()
-        if np.issubdtype(a.dtype, np.floating):
-            finite = np.isfinite(a)
-            blob += np.packbits(finite).tobytes()
-            x = np.where(finite, a, 0).astype(np.float64).reshape(-1)
-            weight = 1.0 + (np.arange(x.size) * 2654435761 % 1024) / 1024.0  # exact, and the same everywhere
-            sums = self.sums.setdefault(name, np.zeros(3))
-            sums += (x.sum(), (weight * x).sum(), 2.0 * np.abs(x).sum())
+        if np.issubdtype(a.dtype, np.floating) and name not in EXACT_FLOATS:
+            kind = np.select([np.isnan(a), a == np.inf, a == -np.inf], [1, 2, 3], 0).astype(np.uint8)
+            blob += kind.tobytes()
+            x = np.where(kind == 0, a, 0).astype(np.float64)
+            x = x.reshape(-1, x.shape[-1] if x.ndim > 1 else 1)  # a row per value of the last axis
+            first = self._seen.get(name, 0)
+            self._seen[name] = first + len(x)
+            position = np.arange(first, first + len(x))
+            weight = (1.0 + (position * 2654435761 % 1024) / 1024.0)[:, None]  # exact, the same everywhere
+            sums = np.stack([x.sum(0), (weight * x).sum(0), 2.0 * np.abs(x).sum(0)])
+            if name in self.sums:
+                self.sums[name] += sums
+            else:
+                self.sums[name] = sums
         else:
             blob += a.tobytes()
         self.fields.setdefault(name, hashlib.sha256()).update(blob)
@@ -117,10 +130,13 @@ def differences(run: str, got: _Digests, reference) -> list[str]:
         problems.append(f"floating-point fields {sorted(set(got.sums) ^ set(recorded))} are not in both")
     for name in sorted(set(got.sums) & set(recorded)):
         (plain, weighted, scale), (ref_plain, ref_weighted, _) = got.sums[name], recorded[name]
-        moved = max(abs(plain - ref_plain), abs(weighted - ref_weighted))
-        if moved > RTOL * scale:
-            problems.append(f"{name}: sums moved by {moved:.3g}, {moved / max(scale, 1e-300):.2g} of their scale "
-                            f"(allowed {RTOL:g})")
+        if plain.shape != ref_plain.shape:
+            problems.append(f"{name}: {plain.shape[0]} columns, {ref_plain.shape[0]} recorded")
+            continue
+        moved = np.maximum(np.abs(plain - ref_plain), np.abs(weighted - ref_weighted))
+        for column in np.flatnonzero(moved > RTOL * scale):
+            problems.append(f"{name}[..., {column}]: sums moved by {moved[column]:.3g}, "
+                            f"{moved[column] / max(scale[column], 1e-300):.2g} of their scale (allowed {RTOL:g})")
     return problems
 
 

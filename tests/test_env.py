@@ -158,6 +158,9 @@ def test_outputs_built_without_validation_are_what_validation_builds(make_env):
     again = env.reset(agent_reset)
     assert torch.equal(again["time_s"], later["time_s"]) and torch.equal(again[A, "local"], later[A, "local"])
     assert not again[A, "done"].any()
+    kept = later[A, "local"].clone()
+    again[A, "local"].mul_(0)  # the reset's output is its own: the step's is unchanged
+    assert torch.equal(later[A, "local"], kept)
     env.close()
 
 

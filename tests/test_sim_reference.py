@@ -1,7 +1,8 @@
 """The simulator reproduces whole scenarios recorded from main's code before it was rewritten
 for speed (issue 14): observations, rewards, terms, events, conflicts, done flags, the
-look-ahead, the kinematics and the planner; exact values bit for bit, floating-point ones to
-a float32 ulp (tests/sim_reference.py says what is flown, how it is compared and why)."""
+look-ahead, the kinematics and the planner; exact values bit for bit, the other floating-point
+ones column by column to a few float32 ulps (tests/sim_reference.py says what is flown, how it
+is compared and why)."""
 
 import numpy as np
 import pytest
@@ -14,38 +15,52 @@ def test_scenarios_reproduce_the_recorded_reference(run):
     assert not differences(run, fly(run), np.load(REFERENCE))
 
 
-def test_the_comparison_passes_ulps_and_catches_one_value_moved_by_metres():
-    # a day of neighbour features as the reference flies them, then the same with a few values
-    # a float32 ulp off (another CPU), and with one value 5 m off (a change of the code)
+def test_the_comparison_passes_ulps_and_catches_one_value_moved_a_little():
+    # a day of local features as the reference flies them, in mixed units (metres beside
+    # radians beside sines), and a clock: the same with a few values a float32 ulp off (another
+    # CPU) passes; one value moved a little in any column, a flipped sign, a NaN for an inf, or
+    # the clock a step off once does not
     rng = np.random.default_rng(0)
-    steps = [rng.uniform(-4e4, 4e4, (34, 5, 9)).astype(np.float32) for _ in range(340)]
+    scales = np.array([1e5, 0.8, 1.0, 1.0, 200.0, 1e4], dtype=np.float32)
+    steps = [(rng.uniform(-1, 1, (34, 6)) * scales).astype(np.float32) for _ in range(340)]
+    steps[50][3, 4] = np.inf
 
-    def digests(perturb=None):
+    def digests(perturb=lambda k, a: a, clock_off=None):
         d = _Digests()
         for k, step in enumerate(steps):
-            d.add("observation.neighbours", perturb(k, step.copy()) if perturb else step)
-            d.add("observation.ids", np.arange(34))
+            d.add("observation.local", perturb(k, step.copy()))
+            d.add("time_s", np.array([1.5e9 + 240.0 * (k + (k == clock_off))]))
             d.end_step()
         return d
 
-    reference = {"run.steps": np.array(digests().steps, dtype=np.uint64)}
     recorded = digests()
-    reference |= {f"run.field.{n}": np.array(h.hexdigest()) for n, h in recorded.fields.items()}
-    reference |= {f"run.sums.{n}": v for n, v in recorded.sums.items()}
-
-    class Npz(dict):
-        files = property(lambda self: list(self))
+    reference = Npz({"run.steps": np.array(recorded.steps, dtype=np.uint64)}
+                    | {f"run.field.{n}": np.array(h.hexdigest()) for n, h in recorded.fields.items()}
+                    | {f"run.sums.{n}": v for n, v in recorded.sums.items()})
 
     def ulps(k, a):
-        if k % 40 == 7:
-            a[3, 2, :4] = np.nextafter(a[3, 2, :4], np.float32(np.inf))
+        if k % 20 == 7:
+            a[k % 34, :] = np.nextafter(a[k % 34, :], np.float32(np.inf))
         return a
 
-    def moved(k, a):
-        if k == 200:
-            a[10, 1, 3] += 5.0
-        return a
+    def changed(value):
+        def perturb(k, a):
+            if k == 200:
+                a[10, value[0]] = value[1](a[10, value[0]])
+            return a
+        return perturb
 
-    assert differences("run", digests(ulps), Npz(reference)) == []
-    found = differences("run", digests(moved), Npz(reference))
-    assert len(found) == 1 and found[0].startswith("observation.neighbours: sums moved"), found
+    assert differences("run", digests(ulps), reference) == []
+    for column, change in [(0, lambda v: v + 1.0), (1, lambda v: v + 1e-4), (2, lambda v: -v), (5, lambda v: v + 0.5)]:
+        found = differences("run", digests(changed((column, change))), reference)
+        assert len(found) == 1 and found[0].startswith(f"observation.local[..., {column}]: sums moved"), (column, found)
+    found = differences("run", digests(lambda k, a: (a.__setitem__((3, 4), np.nan) if k == 50 else None) or a), reference)
+    assert len(found) == 1 and "observation.local" in found[0] and "first at step 50" in found[0], found
+    found = differences("run", digests(clock_off=120), reference)
+    assert len(found) == 1 and "time_s" in found[0] and "first at step 120" in found[0], found
+
+
+class Npz(dict):
+    """A dict that answers ``.files`` like the ``np.load`` of a reference."""
+
+    files = property(lambda self: list(self))

@@ -229,7 +229,8 @@ class ATCEnv(EnvBase):
             which = tensordict.get("_reset").reshape(-1).cpu().numpy()
         elif tensordict is not None and self._reply is not None:
             # only aircraft-level "_reset" signals (aircraft that left): nothing to restart
-            return self._to_tensordict(*self._reply).exclude(REWARD).update(self._no_agent_done())
+            # (a copy: the last step's output views the same reply, and a user may edit either)
+            return self._to_tensordict(*self._reply).exclude(REWARD).clone().update(self._no_agent_done())
         out = self._session.reset(which)
         self._reply = out, False
         return self._to_tensordict(out, step=False)
