@@ -6,7 +6,6 @@ from functools import partial
 
 import pytest
 import torch
-from tensordict import TensorDict
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ObservationNorm, ParallelEnv, RewardSum, SerialEnv, TransformedEnv, VecNormV2
 from torchrl.envs.utils import check_env_specs
@@ -135,19 +134,17 @@ def _well_formed(td, device):
             _well_formed(value, device)
 
 
-def test_outputs_built_without_validation_are_what_validation_builds(make_env):
+def test_outputs_built_without_validation_are_well_formed_and_their_own(make_env):
     env = make_env(num_scenarios=2)
     td = env.reset()
+    assert td[A, "terminated"].data_ptr() != td[A, "truncated"].data_ptr()  # a reset's flags are three tensors
     for _ in range(20):  # into the day: aircraft in the air, some of them leaving
         td = env.rand_step(td)["next"]
     stepped = env.rand_step(td)
     for out in (td, stepped["next"]):
         _well_formed(out, env.device)
         assert out[A].batch_size == (2, env.n_slots) and out[A, "info"].batch_size == (2, env.n_slots)
-        group = TensorDict(out[A].to_dict(), batch_size=out[A].batch_size, device=env.device)  # checks every entry
-        validated = TensorDict(out.exclude(A).to_dict(), batch_size=out.batch_size, device=env.device).set(A, group)
-        assert set(validated.keys(True, True)) == set(out.keys(True, True))
-        assert all(torch.equal(validated[key], out[key]) for key in out.keys(True, True))
+        assert env.full_observation_spec.is_in(out.select(*env.full_observation_spec.keys(True, True)))
     # outputs of two steps share no memory: a collector may keep both
     first = stepped["next"]
     later = env.rand_step(first.clone())["next"]

@@ -279,8 +279,8 @@ class ATCEnv(EnvBase):
         Every array is shaped in numpy (views, no copies) and wrapped by ``torch.from_numpy``;
         the TensorDicts are built with ``TensorDict._new_unsafe``, without tensordict's
         per-entry validation (what TorchRL's own gym and brax wrappers do). The layout is
-        fixed by the specs, and tests/test_env.py checks the result against the validated
-        construction. On another device than the CPU the whole TensorDict moves at once."""
+        fixed by the specs, and tests/test_env.py checks what that validation would: every
+        entry's leading dims and device, and the specs. On another device than the CPU the whole TensorDict moves at once."""
         b, s = self.batch_size[0], self.n_slots
         t = torch.from_numpy
         column = (b, s, 1)
@@ -291,7 +291,7 @@ class ATCEnv(EnvBase):
             done, terminated = out["agent_done"].reshape(column), out["agent_terminated"].reshape(column)
             truncated, terms, events = done & ~terminated, out["reward_terms"], out["events"]
         else:
-            done = terminated = truncated = np.zeros(column, dtype=bool)
+            done, terminated, truncated = (np.zeros(column, dtype=bool) for _ in range(3))  # three tensors, as a step's
             terms = np.zeros((b, s, len(self.layout["reward_terms"])), dtype=np.float32)
             events = np.zeros((b, s, len(self.layout["events"])), dtype=np.float32)
         group = {
@@ -304,8 +304,8 @@ class ATCEnv(EnvBase):
             "info": TensorDict._new_unsafe({"reward_terms": t(terms), "events": t(events)},
                                            batch_size=torch.Size((b, s)), device=_CPU),
             "done": t(done),
-            "terminated": t(terminated if step else terminated.copy()),  # distinct tensors, as a
-            "truncated": t(truncated if step else truncated.copy()),  # step's: a user may edit one
+            "terminated": t(terminated),
+            "truncated": t(truncated),
         }
         if step:
             group["reward"] = t(out["reward"].reshape(column))
