@@ -7,7 +7,7 @@ from functools import partial
 import pytest
 import torch
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs import ObservationNorm, ParallelEnv, RewardSum, SerialEnv, TransformedEnv, VecNormV2
+from torchrl.envs import EnvBase, ObservationNorm, ParallelEnv, RewardSum, SerialEnv, TransformedEnv, VecNormV2
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_atc.bridge import RemoteError, ServerUnavailable
@@ -134,6 +134,14 @@ def _well_formed(td, device):
             _well_formed(value, device)
 
 
+def _complete(env, out):
+    """ATCEnv skips TorchRL's completion of missing done entries: there is never one to add,
+    and none to reshape."""
+    completed = EnvBase._complete_done(env.full_done_spec, out.clone(recurse=False))
+    assert set(completed.keys(True, True)) == set(out.keys(True, True)) >= set(env.done_keys)
+    assert all(completed[k] is out[k] for k in env.done_keys)
+
+
 def test_outputs_built_without_validation_are_well_formed_and_their_own(make_env):
     env = make_env(num_scenarios=2)
     td = env.reset()
@@ -141,7 +149,8 @@ def test_outputs_built_without_validation_are_well_formed_and_their_own(make_env
     for _ in range(20):  # into the day: aircraft in the air, some of them leaving
         td = env.rand_step(td)["next"]
     stepped = env.rand_step(td)
-    for out in (td, stepped["next"]):
+    for out in (env.reset(), td, stepped["next"]):
+        _complete(env, out)
         _well_formed(out, env.device)
         assert out[A].batch_size == (2, env.n_slots) and out[A, "info"].batch_size == (2, env.n_slots)
         assert env.full_observation_spec.is_in(out.select(*env.full_observation_spec.keys(True, True)))
@@ -153,6 +162,7 @@ def test_outputs_built_without_validation_are_well_formed_and_their_own(make_env
     agent_reset = later.clone().set((A, "_reset"), later[A, "mask"].unsqueeze(-1).clone())
     agent_reset[A, "done"] = agent_reset[A, "_reset"].clone()
     again = env.reset(agent_reset)
+    _complete(env, again)
     assert torch.equal(again["time_s"], later["time_s"]) and torch.equal(again[A, "local"], later[A, "local"])
     assert not again[A, "done"].any()
     kept = later[A, "local"].clone()

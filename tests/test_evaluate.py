@@ -93,8 +93,8 @@ def test_an_ensemble_is_evaluated_with_the_sub_policies_it_was_trained_with(trai
     runs, _ = trained
     alone = tmp_path / "runs"
     shutil.copytree(runs / "ensemble", alone / "ensemble")  # no kbsf/ or ppo/ runs beside it
-    both = [evaluate(["ensemble"], ["medium"], "validation", 1, root, progress=False)["presets"]["medium"]["ensemble"]
-            for root in (runs, alone)]
+    both = [evaluate(["ensemble"], ["medium"], "validation", 1, root, progress=False,
+                     headroom=False)["presets"]["medium"]["ensemble"] for root in (runs, alone)]
     assert both[0]["per_scenario"] == both[1]["per_scenario"]
 
 

@@ -1,6 +1,7 @@
 """The recipes' quick settings run end to end and leave what they promise."""
 
 import json
+import os
 import sys
 from dataclasses import replace
 
@@ -17,10 +18,12 @@ from torchrl_atc.sim.config import REWARD_PRESETS, SimConfig
 from torchrl_atc.training.checkpoint import RunDir
 
 
-def test_kbsf_recipe_quick(tmp_path, data_dir):
-    assert kbsf.main(["--quick", "--runs", str(tmp_path), "--source", "elsa"]) == 0
-    run = RunDir(tmp_path, "kbsf", "medium")
-    summary = json.loads(run.summary.read_text())
+def test_kbsf_recipe_quick(trained):
+    # the paper recipe's quick KBSF run: kbsf.fit with kbsf.QUICK on the ELSA day, what
+    # `torchrl-atc train kbsf --quick` runs (the options' parsing is tested below)
+    runs, summaries = trained
+    run = RunDir(runs, "kbsf", "medium")
+    summary = summaries["kbsf"]
     policy = KBSFPolicy.load(run.policy)
     grid = json.loads(run.grid.read_text())
     assert [g["width"] for g in grid] == kbsf.QUICK["widths"]
@@ -130,6 +133,26 @@ def test_learning_ablations_recipe_quick_pairs_each_variant_with_the_reference(t
     assert [KBSFPolicy.load(RunDir(runs / f"variant{k}" / "seed0", "kbsf", "medium").policy).features
             for k in (0, 1)] == ["raw", "compact"]
     assert "## kbsf_features" in (tmp_path / "results.md").read_text()
+
+
+def test_the_paper_trains_two_at_once_each_after_the_runs_it_reads(tmp_path):
+    from trainings import training as recipe
+
+    def training(name, needs=(), fail=False):
+        return recipe, (tmp_path, name, needs, fail), needs
+
+    done = paper.train_all({"ppo": training("ppo"), "kbsf": training("kbsf"), "ddmarl": training("ddmarl"),
+                            "ensemble": training("ensemble", ("kbsf", "ppo"))}, jobs=2)
+    assert {name: d["name"] for name, d in done.items()} == {n: n for n in ("ppo", "kbsf", "ddmarl", "ensemble")}
+    pids = {d["pid"] for d in done.values()}
+    assert len(pids) == 2 and os.getpid() not in pids  # two processes of their own
+    # a failure starts nothing that needs it, and is raised here
+    with pytest.raises(RuntimeError, match="^broken: failed$"):
+        paper.train_all({"broken": training("broken", fail=True), "after": training("after", ("broken",))}, jobs=2)
+    assert not (tmp_path / "after").exists()
+    # one at a time: in this process, in the order given
+    assert [d["pid"] for d in paper.train_all({"a": training("a"), "b": training("b", ("a",))}, jobs=1).values()] \
+        == [os.getpid()] * 2
 
 
 def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):

@@ -327,6 +327,19 @@ class ATCEnv(EnvBase):
         )
         return td if self.device == _CPU else td.to(self.device, non_blocking=True)
 
+    @classmethod
+    def _complete_done(cls, done_spec: Composite, data: TensorDictBase) -> TensorDictBase:
+        """Nothing to complete: every output of this environment (a step's, a reset's, an
+        aircraft-only reset's) carries all six done entries at their specs' shapes.
+
+        TorchRL calls this after every ``_step`` and ``_reset`` (``EnvBase.step`` and
+        ``reset``, ``TransformedEnv`` on its base) to add missing done keys and reshape the
+        present ones; walking the nested done spec to find nothing missing cost 57 µs a
+        step, a tenth of what the environment adds to its simulator at batch 1.
+        tests/test_env.py checks that TorchRL's own completion leaves every kind of output
+        unchanged."""
+        return data
+
     def _no_agent_done(self) -> TensorDict:
         b, s = self.batch_size[0], self.n_slots
         zeros = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)

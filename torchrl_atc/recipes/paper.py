@@ -3,6 +3,7 @@
     torchrl-atc paper              # every fuel preset, the full budgets (≤ 3 h on 2 cores)
     torchrl-atc paper --quick      # the README's main command (make demo): a few minutes, medium fuel
     torchrl-atc paper --ppo-frames 80000 --presets medium   # a bigger PPO budget, one preset
+    torchrl-atc paper --jobs 1     # one training at a time (default: two at once, in processes of their own)
 
 ``torchrl-atc paper`` runs this recipe as ``python -m torchrl_atc.recipes.paper``. For each
 fuel preset: KBSF (the recipe ``kbsf``), then shared PPO, DD-MARL and the ensemble over the
@@ -18,8 +19,10 @@ action_distribution.png, training_curves.png (read from the runs' logs), and rol
 
 from __future__ import annotations
 
+import multiprocessing
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -57,6 +60,9 @@ class Config:
     data_dir: str | None = option(None, "the data directory (default: $TORCHRL_ATC_DATA or the user cache)")
     seed: int = option(0, "seed of everything random")
     quick: bool = option(False, "medium fuel, the recipes' quick budgets and 4 test scenarios (the README's main command)")
+    jobs: int = option(2, "trainings run at once, each in a process of its own with its own simulator server (the "
+                          "ensembles wait for the KBSF and ppo runs they arbitrate); every run is seeded, so the "
+                          "results do not depend on it; 1: one after the other in this process", at_least=1)
 
 
 QUICK = dict(presets=["medium"], episodes=4)
@@ -77,11 +83,17 @@ def run(cfg: Config, command: str) -> dict:
     training = {}
     for preset in cfg.presets:
         common = dict(source=source, reward=preset, runs=str(out), seed=cfg.seed)
-        training[preset] = {"kbsf": kbsf.fit(kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})))}
         budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
-        for method in PPO_METHODS:  # the ensemble last: it arbitrates between the KBSF and ppo runs
-            training[preset][method] = ppo.train(ppo.Config(method=method, **common, **budget))
-        training[preset][arbiter.NAME] = arbiter.train(arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})))
+        trainings = {  # name: (recipe, its settings, the runs it reads); ppo first: both ensembles wait for it
+            "ppo": (ppo.train, ppo.Config(method="ppo", **common, **budget), ()),
+            "kbsf": (kbsf.fit, kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})), ()),
+            "ddmarl": (ppo.train, ppo.Config(method="ddmarl", **common, **budget), ()),
+            "ensemble": (ppo.train, ppo.Config(method="ensemble", **common, **budget), ("kbsf", "ppo")),
+            arbiter.NAME: (arbiter.train, arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})),
+                           ("kbsf", "ppo")),
+        }
+        done = train_all(trainings, cfg.jobs)
+        training[preset] = {name: done[name] for name in ("kbsf", *PPO_METHODS, arbiter.NAME)}
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
@@ -98,6 +110,28 @@ def run(cfg: Config, command: str) -> dict:
     print(f"open {out / 'rollouts.mcap'} in Foxglove (Map panel, topic /{cfg.presets[0]}/traffic/0), or run "
           f"`torchrl-atc logs inspect {out / 'rollouts.mcap'}` / `torchrl-atc logs plot ...`")
     return results | {"training": training}  # each run's summary (its own summary.json holds it too)
+
+
+def train_all(trainings: dict, jobs: int) -> dict:
+    """Run every training of ``trainings`` (name: (recipe function, its settings, names of
+    the trainings it needs first)), at most ``jobs`` at once, each started as soon as those
+    it needs have finished, in the order given; returns each one's summary by name. With
+    ``jobs`` 1 they run one after the other in this process. A failure starts nothing more;
+    the trainings already running finish (complete runs, usable as they are), then it is raised."""
+    if jobs == 1:
+        return {name: recipe(settings) for name, (recipe, settings, _) in trainings.items()}
+    done, running = {}, {}
+    waiting = dict(trainings)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        while waiting or running:
+            for name, (recipe, settings, needs) in list(waiting.items()):
+                if len(running) < jobs and all(n in done for n in needs):
+                    running[pool.submit(recipe, settings)] = name
+                    del waiting[name]
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                done[running.pop(future)] = future.result()  # a failure raises here, after those running end
+    return done
 
 
 def main(argv: list[str] | None = None, prog: str = PROG) -> int:

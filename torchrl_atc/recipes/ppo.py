@@ -112,7 +112,7 @@ class Config:
     resume: bool = option(False, "continue from the run's checkpoint")
 
 
-QUICK = dict(frames=4_800, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
+QUICK = dict(frames=3_200, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
 """The budget of ``--quick``: about a minute."""
 PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
