@@ -65,6 +65,7 @@ def test_evaluate_names_every_missing_run_before_flying_anything(tmp_path, capsy
     (["--reward", "medium,hgih"], "unknown reward presets hgih; choose from"),
     (["--split", "tset"], "unknown split 'tset'; choose from train, validation, test"),
     (["--episodes", "31"], "episodes must be 1 to 30 (the scenarios of test), got 31"),
+    (["--jobs", "0"], "--jobs must be at least 1, got 0"),
     (["--record-method", "kbsf"], "--record-method names the method that --record FILE logs"),
     (["--record", "x.mcap", "--record-method", "ppo"], "the method to record must be one of those flown"),
 ])
@@ -93,9 +94,10 @@ def test_an_ensemble_is_evaluated_with_the_sub_policies_it_was_trained_with(trai
     runs, _ = trained
     alone = tmp_path / "runs"
     shutil.copytree(runs / "ensemble", alone / "ensemble")  # no kbsf/ or ppo/ runs beside it
-    both = [evaluate(["ensemble"], ["medium"], "validation", 1, root, progress=False,
-                     headroom=False)["presets"]["medium"]["ensemble"] for root in (runs, alone)]
-    assert both[0]["per_scenario"] == both[1]["per_scenario"]
+    # flown here, and in a process of its own with one torch thread (--jobs 2): the same days
+    both = [evaluate(["ensemble", "baseline"], ["medium"], "validation", 1, root, progress=False, headroom=False,
+                     jobs=jobs)["presets"]["medium"]["ensemble"] for root, jobs in ((runs, 1), (alone, 2))]
+    assert both[0] == both[1]
 
 
 def test_evaluate_shows_a_bar_per_method_over_the_days_on_stderr(synthetic_day, tmp_path, capsys):

@@ -21,6 +21,9 @@ def register(groups) -> None:
     p.add_argument("--record", default=None, metavar="FILE",
                    help="also write one method's days to this MCAP file (default: none)")
     p.add_argument("--record-method", default=None, help="the method --record logs (default: the last of --methods)")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="methods flown at once, each in a process of its own with its own simulator server; the "
+                        "results do not depend on it (default: %(default)s; 1: one after the other here)")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of the Markdown table")
     p.set_defaults(func=_evaluate)
 
@@ -35,13 +38,15 @@ def _evaluate(args) -> int:
     if args.record_method and not args.record:
         raise ValueError("--record-method names the method that --record FILE logs: give --record too")
     recorder, record = None, args.record_method or methods[-1]
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
     check(methods, presets, args.runs, args.split, args.episodes, record if args.record else None)
     if args.record:
         recorder = RolloutRecorder(args.record, {"policy": record, "split": args.split, "seed": args.seed,
                                                  "episodes": args.episodes, "presets": presets})
     try:
         results = evaluate(methods, presets, args.split, args.episodes, args.runs, args.source, args.seed,
-                           recorder, record)
+                           recorder, record, jobs=args.jobs)
     finally:
         if recorder is not None:
             recorder.close()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from functools import partial
 from pathlib import Path
 
@@ -15,38 +17,84 @@ from torchrl_atc.evaluation.scoring import add_avoidable, add_gains, paired, sco
 
 def evaluate(methods: list[str], presets: list[str], split: str = "test", episodes: int = 30,
              runs: str | Path = "logs", source: str | None = None, seed: int = 0, recorder=None,
-             record: str | None = None, progress: bool = True, headroom: bool = True) -> dict:
+             record: str | None = None, progress: bool = True, headroom: bool = True, jobs: int = 1) -> dict:
     """Results of every method on the first ``episodes`` scenarios of ``split``, by preset
     (greedy policies, the same seed for all), with a bar per method on stderr (unless not
     ``progress``). With a ``recorder``
     (:class:`~torchrl_atc.record.RolloutRecorder`), the days of the method ``record`` are
     logged, each preset on its own topics. With ``headroom``, the scenarios' unavoidable
     losses of separation are estimated first (:mod:`~torchrl_atc.evaluation.headroom`, the
-    day read on this machine) and every row also gets its avoidable ones."""
+    day read on this machine) and every row also gets its avoidable ones. ``jobs`` > 1: that
+    many processes of their own fly the methods (and the headroom) at once, one torch thread
+    each, while this one flies the recorded method; each method's days are seeded, so the
+    results are the same."""
     check(methods, presets, Path(runs), split, episodes, record if recorder is not None else None)
     scenarios = tuple(range(episodes))
     results: dict = {"split": split, "episodes": episodes, "presets": {}}
-    if headroom:
-        results["unavoidable_losses_of_separation"] = unavoidable(source, split, scenarios, progress)
-    for preset in presets:
-        table = {}
-        for method in methods:
-            env, policy = METHODS[method](Target(preset, split, scenarios, Path(runs), source))
-            base = env.base_env if hasattr(env, "base_env") else env
-            on_step = partial(recorder.record, preset=preset) if recorder is not None and method == record else None
-            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-                days = fly_days(env, policy, seed=seed, on_step=on_step,
-                                progress=f"{preset} {method}" if progress else None)
-            env.close()
-            table[method] = score(days, base.layout["flights"])
-        if "baseline" in table:
-            add_gains(table)
+    recorded = record if recorder is not None else None
+    flights = {(preset, method): (method, Target(preset, split, scenarios, Path(runs), source), seed,
+                                  f"{preset} {method}" if progress else None)
+               for preset in presets for method in methods}
+    with _Pool(jobs) as pool:  # one job: each call made where its result is first asked for, in this order
+        later = {"headroom": pool.submit(unavoidable, source, split, scenarios, progress)} if headroom else {}
+        later |= {key: pool.submit(fly_method, *args) for key, args in flights.items() if key[1] != recorded}
+        # the recorded method here, meanwhile: the recorder is this process's
+        own = {preset: fly_method(*flights[preset, recorded], on_step=partial(recorder.record, preset=preset))
+               for preset in presets} if recorded else {}
         if headroom:
-            add_avoidable(table, results["unavoidable_losses_of_separation"])
-        results["presets"][preset] = table
-        results.setdefault("paired", {})[preset] = {
-            f"{a} - {b}": paired(table, a, b) for a, b in PAIRED if a in table and b in table}
+            results["unavoidable_losses_of_separation"] = later.pop("headroom").result()
+        for preset in presets:
+            table = {method: own[preset] if method == recorded else later.pop((preset, method)).result()
+                     for method in methods}
+            if "baseline" in table:
+                add_gains(table)
+            if headroom:
+                add_avoidable(table, results["unavoidable_losses_of_separation"])
+            results["presets"][preset] = table
+            results.setdefault("paired", {})[preset] = {
+                f"{a} - {b}": paired(table, a, b) for a, b in PAIRED if a in table and b in table}
     return results
+
+
+def fly_method(method: str, target: Target, seed: int = 0, progress: str | None = None, on_step=None) -> dict:
+    """``method``'s greedy days on ``target``, scored (:func:`~torchrl_atc.evaluation.scoring.score`);
+    ``on_step`` sees every step (a recorder's), ``progress`` labels a bar on stderr."""
+    env, policy = METHODS[method](target)
+    base = env.base_env if hasattr(env, "base_env") else env
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        days = fly_days(env, policy, seed=seed, on_step=on_step, progress=progress)
+    env.close()
+    return score(days, base.layout["flights"])
+
+
+class _Pool:
+    """``jobs`` processes of their own (spawned, one torch thread each), or with ``jobs`` 1 no
+    process at all: ``submit`` then runs the call when its result is asked for, in this process."""
+
+    def __init__(self, jobs: int):
+        self.executor = None if jobs == 1 else ProcessPoolExecutor(
+            max_workers=jobs, mp_context=multiprocessing.get_context("spawn"), initializer=torch.set_num_threads,
+            initargs=(1,))
+
+    def submit(self, fn, *args):
+        return self.executor.submit(fn, *args) if self.executor else _Later(partial(fn, *args))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.executor:
+            self.executor.shutdown(cancel_futures=True)
+
+
+class _Later:
+    """A call made when its ``result`` is first asked for (:class:`_Pool`'s futures with one job)."""
+
+    def __init__(self, call):
+        self.call = call
+
+    def result(self):
+        return self.call()
 
 
 def unavoidable(source: str | None, split: str, scenarios: tuple[int, ...], progress: bool = False) -> list[int]:

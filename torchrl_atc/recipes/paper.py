@@ -60,9 +60,10 @@ class Config:
     data_dir: str | None = option(None, "the data directory (default: $TORCHRL_ATC_DATA or the user cache)")
     seed: int = option(0, "seed of everything random")
     quick: bool = option(False, "medium fuel, the recipes' quick budgets and 4 test scenarios (the README's main command)")
-    jobs: int = option(2, "trainings run at once, each in a process of its own with its own simulator server (the "
-                          "ensembles wait for the KBSF and ppo runs they arbitrate); every run is seeded, so the "
-                          "results do not depend on it; 1: one after the other in this process", at_least=1)
+    jobs: int = option(2, "trainings, then evaluations, run at once, each in a process of its own with its own "
+                          "simulator server (the ensembles wait for the KBSF and ppo runs they arbitrate); every run "
+                          "is seeded, so the results do not depend on it; 1: one after the other in this process",
+                       at_least=1)
 
 
 QUICK = dict(presets=["medium"], episodes=4)
@@ -99,7 +100,7 @@ def run(cfg: Config, command: str) -> dict:
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
         methods = [m for m in TABLE_METHODS if not (cfg.quick and m in QUICK_LEAVES_OUT)]
         results = evaluate(methods, cfg.presets, "test", cfg.episodes, out, source, cfg.seed,
-                           recorder, record="ensemble")
+                           recorder, record="ensemble", jobs=cfg.jobs)
     minutes = (time.perf_counter() - start) / 60
     results["command"], results["minutes"], results["source"] = command, minutes, source
     written = write(results, out, PAPER_GAINS, runs=out)
