@@ -35,7 +35,6 @@ from torchrl_atc.evaluation.registry import TABLE_METHODS, check_target
 from torchrl_atc.evaluation.report import markdown, write
 from torchrl_atc.recipes import arbiter, kbsf, ppo  # the sibling recipes
 from torchrl_atc.record import RolloutRecorder
-from torchrl_atc.training.methods import PPO_METHODS
 
 PROG = "python -m torchrl_atc.recipes.paper"
 
@@ -85,16 +84,16 @@ def run(cfg: Config, command: str) -> dict:
     for preset in cfg.presets:
         common = dict(source=source, reward=preset, runs=str(out), seed=cfg.seed)
         budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
-        trainings = {  # name: (recipe, its settings, the runs it reads); ppo first: both ensembles wait for it
-            "ppo": (ppo.train, ppo.Config(method="ppo", **common, **budget), ()),
+        trainings = {  # name: (recipe, its settings, the runs it reads first)
             "kbsf": (kbsf.fit, kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})), ()),
+            "ppo": (ppo.train, ppo.Config(method="ppo", **common, **budget), ()),
             "ddmarl": (ppo.train, ppo.Config(method="ddmarl", **common, **budget), ()),
             "ensemble": (ppo.train, ppo.Config(method="ensemble", **common, **budget), ("kbsf", "ppo")),
             arbiter.NAME: (arbiter.train, arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})),
                            ("kbsf", "ppo")),
         }
         done = train_all(trainings, cfg.jobs)
-        training[preset] = {name: done[name] for name in ("kbsf", *PPO_METHODS, arbiter.NAME)}
+        training[preset] = {name: done[name] for name in trainings}
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
