@@ -71,7 +71,7 @@ def test_quick_taught_arbitrator_predicts_the_teacher_on_days_it_has_not_seen(ta
     rounds = summary["rounds"]
     assert len(rounds) == arbiter.QUICK["rounds"] and rounds[-1]["rows"] > rounds[0]["rows"] > 1000
     later = rounds[-1]
-    # better than always naming the commoner choice of that round's teacher (measured: 0.70 against 0.53)
+    # better than always naming the commoner choice of that round's teacher (measured: 0.84 against 0.56)
     assert later["teacher_agreement"] > max(later["labelled_deep_share"], 1 - later["labelled_deep_share"]) + 0.05
 
 

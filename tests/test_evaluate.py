@@ -4,6 +4,7 @@ import json
 import re
 
 import pytest
+import torch
 
 from torchrl_atc.cli.main import main as cli
 from torchrl_atc.keys import EVENTS
@@ -94,9 +95,14 @@ def test_an_ensemble_is_evaluated_with_the_sub_policies_it_was_trained_with(trai
     runs, _ = trained
     alone = tmp_path / "runs"
     shutil.copytree(runs / "ensemble", alone / "ensemble")  # no kbsf/ or ppo/ runs beside it
-    # flown here, and in a process of its own with one torch thread (--jobs 2): the same days
-    both = [evaluate(["ensemble", "baseline"], ["medium"], "validation", 1, root, progress=False, headroom=False,
-                     jobs=jobs)["presets"]["medium"]["ensemble"] for root, jobs in ((runs, 1), (alone, 2))]
+    # flown here with two torch threads, and in a process of its own with one (--jobs 2): the same days
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        both = [evaluate(["ensemble", "baseline"], ["medium"], "validation", 1, root, progress=False, headroom=False,
+                         jobs=jobs)["presets"]["medium"]["ensemble"] for root, jobs in ((runs, 1), (alone, 2))]
+    finally:
+        torch.set_num_threads(threads)
     assert both[0] == both[1]
 
 

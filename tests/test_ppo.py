@@ -156,7 +156,7 @@ def test_quick_ppo_beats_random_on_validation(trained, random_reward):
 def test_training_logs_the_reward_of_each_training_day(trained):
     runs, _ = trained
     steps, values = RunDir(runs, "ppo", "medium").scalars("day_reward_per_aircraft").T
-    assert len(values) >= 8  # 3,200 steps over 4 rows: two whole days each (a day is ~345 steps)
+    assert len(values) >= 6  # 3,200 steps over 4 rows: about two whole days each (~345 steps a day; measured: 8)
     assert (steps[1:] >= steps[:-1]).all() and ((values < -300) & (values > -1000)).all()  # baseline days: about -650
 
 

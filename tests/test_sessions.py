@@ -10,6 +10,7 @@ directories. Real processes on real sockets (ipc, and tcp on loopback only), eve
 
 import math
 import os
+import pickle
 import shutil
 import signal
 import socket
@@ -366,6 +367,12 @@ def test_errors_keep_their_type_and_message_across_the_bridge(synthetic_day):
             ATCEnv(synthetic_day, split="test", reward="extreme", backend=backend)
         with pytest.raises(ValueError, match="unknown split 'nope'"):
             ATCEnv(synthetic_day, split="nope", backend=backend)
+    # and across a process pool (a training or an evaluation in a worker): pickled whole
+    with pytest.raises(ValueError) as caught:
+        ATCEnv(synthetic_day, split="nope", backend="spawn")
+    again = pickle.loads(pickle.dumps(caught.value))
+    assert type(again) is type(caught.value) and isinstance(again, P.RemoteError)
+    assert (str(again), again.remote_type) == (str(caught.value), caught.value.remote_type)
 
 
 def free_port() -> int:

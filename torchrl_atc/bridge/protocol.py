@@ -94,11 +94,17 @@ class RemoteError(Exception):
 
     remote_type: str = "Exception"
 
+    def __reduce__(self):
+        # the classes remote_error makes are no module's attributes, which pickle looks up: rebuilt
+        # through it, the error crosses a process pool (a training or an evaluation in a worker)
+        base = next((c.__name__ for c in type(self).__mro__ if _BUILTIN_ERRORS.get(c.__name__) is c), "RuntimeError")
+        return _rebuilt, (base, str(self), self.remote_type)
+
 
 _BUILTIN_ERRORS = {cls.__name__: cls for cls in (
     ValueError, TypeError, KeyError, IndexError, LookupError, PermissionError, FileNotFoundError, OSError,
     MemoryError, NotImplementedError, RuntimeError)}
-_REMOTE_CLASSES: dict[type, type] = {}
+_REMOTE_CLASSES: dict[str, type] = {}
 
 
 def builtin_bases(exc: BaseException) -> list[str]:
@@ -110,16 +116,21 @@ def remote_error(meta: dict, prefix: str = "") -> RemoteError:
     """The exception a client raises for an ERROR frame's ``meta``: a :class:`RemoteError` that is
     also the first built-in class named in its ``bases`` (``RuntimeError`` when none is known)."""
     base = next((_BUILTIN_ERRORS[name] for name in meta.get("bases", ()) if name in _BUILTIN_ERRORS), RuntimeError)
-    cls = _REMOTE_CLASSES.get(base)
-    if cls is None:
-        cls = _REMOTE_CLASSES[base] = type(f"Remote{base.__name__}", (RemoteError, base), {"__module__": __name__})
     message = str(meta.get("message", "?"))
     if message.startswith(f"{base.__name__}: "):  # the type is the exception's own now
         message = message[len(base.__name__) + 2:]
     if meta.get("state"):
         message += f" (session {meta['state']})"
-    exc = cls(prefix + message)
-    exc.remote_type = str(meta.get("type", base.__name__))
+    return _rebuilt(base.__name__, prefix + message, str(meta.get("type", base.__name__)))
+
+
+def _rebuilt(base: str, message: str, remote_type: str) -> RemoteError:
+    """The :class:`RemoteError` that is also the built-in ``base``, with its message as given."""
+    cls = _REMOTE_CLASSES.get(base)
+    if cls is None:
+        cls = _REMOTE_CLASSES[base] = type(f"Remote{base}", (RemoteError, _BUILTIN_ERRORS[base]), {"__module__": __name__})
+    exc = cls(message)
+    exc.remote_type = remote_type
     return exc
 
 

@@ -22,8 +22,9 @@ def register(groups) -> None:
                    help="also write one method's days to this MCAP file (default: none)")
     p.add_argument("--record-method", default=None, help="the method --record logs (default: the last of --methods)")
     p.add_argument("--jobs", type=int, default=2,
-                   help="methods flown at once, each in a process of its own with its own simulator server; the "
-                        "results do not depend on it (default: %(default)s; 1: one after the other here)")
+                   help="methods flown at once, each in a process of its own (one torch thread) with its own "
+                        "simulator server, beside the recorded one here; the results do not depend on it "
+                        "(default: %(default)s; 1: one after the other in this process)")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of the Markdown table")
     p.set_defaults(func=_evaluate)
 

@@ -22,12 +22,13 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
     (greedy policies, the same seed for all), with a bar per method on stderr (unless not
     ``progress``). With a ``recorder``
     (:class:`~torchrl_atc.record.RolloutRecorder`), the days of the method ``record`` are
-    logged, each preset on its own topics. With ``headroom``, the scenarios' unavoidable
-    losses of separation are estimated first (:mod:`~torchrl_atc.evaluation.headroom`, the
-    day read on this machine) and every row also gets its avoidable ones. ``jobs`` > 1: that
-    many processes of their own fly the methods (and the headroom) at once, one torch thread
-    each, while this one flies the recorded method; each method's days are seeded, so the
-    results are the same."""
+    logged, each preset on its own topics; that method is flown first, in this process (the
+    recorder is its own). With ``headroom``, the scenarios' unavoidable losses of separation
+    are estimated (:mod:`~torchrl_atc.evaluation.headroom`, the day read on this machine) and
+    every row also gets its avoidable ones. ``jobs`` > 1: that many processes of their own,
+    one torch thread each, fly the other methods and the headroom meanwhile (so ``jobs`` + 1
+    at once while the recorded method flies); each method's days are seeded, so the results
+    are those of ``jobs`` 1 (tests/test_evaluate.py compares them)."""
     check(methods, presets, Path(runs), split, episodes, record if recorder is not None else None)
     scenarios = tuple(range(episodes))
     results: dict = {"split": split, "episodes": episodes, "presets": {}}

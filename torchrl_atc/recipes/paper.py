@@ -6,9 +6,10 @@
     torchrl-atc paper --jobs 1     # one training at a time (default: two at once, in processes of their own)
 
 ``torchrl-atc paper`` runs this recipe as ``python -m torchrl_atc.recipes.paper``. For each
-fuel preset: KBSF (the recipe ``kbsf``), then shared PPO, DD-MARL and the ensemble over the
+fuel preset: KBSF (the recipe ``kbsf``), shared PPO, DD-MARL and the ensemble over the
 first two (the recipe ``ppo`` with each method), and the ensemble whose arbitrator the planner
-teaches (the recipe ``arbiter``); then every method, the baseline, local
+teaches (the recipe ``arbiter``), ``--jobs`` of them at once, each ensemble once the KBSF and
+PPO runs it arbitrates have finished; then every method, the baseline, local
 search and the references (the constant policies, the two planners; `--quick` flies the first only) on the test scenarios,
 with the unavoidable losses of separation and paired comparisons. Writes <out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/, ensemble_taught/), results.md (with the paper's gains beside
 ours, the command and the time it took), results.json, test_rewards.png,
@@ -113,11 +114,17 @@ def run(cfg: Config, command: str) -> dict:
 
 
 def train_all(trainings: dict, jobs: int) -> dict:
-    """Run every training of ``trainings`` (name: (recipe function, its settings, names of
-    the trainings it needs first)), at most ``jobs`` at once, each started as soon as those
-    it needs have finished, in the order given; returns each one's summary by name. With
-    ``jobs`` 1 they run one after the other in this process. A failure starts nothing more;
-    the trainings already running finish (complete runs, usable as they are), then it is raised."""
+    """Run every training of ``trainings`` (name: (recipe function, its settings, the names
+    of the trainings listed before it that it needs)), at most ``jobs`` at once, each started
+    as soon as those it needs have finished, in the order given; returns each one's summary
+    by name. With ``jobs`` 1 they run one after the other in this process. A failure starts
+    nothing more; the trainings already running finish (complete runs, usable as they are),
+    then it is raised."""
+    names = list(trainings)
+    for i, (name, (_, _, needs)) in enumerate(trainings.items()):  # so that every wait ends
+        if missing := [n for n in needs if n not in names[:i]]:
+            raise ValueError(f"training {name!r} needs {', '.join(missing)}, which "
+                             f"{'is' if len(missing) == 1 else 'are'} not listed before it")
     if jobs == 1:
         return {name: recipe(settings) for name, (recipe, settings, _) in trainings.items()}
     done, running = {}, {}
@@ -130,7 +137,12 @@ def train_all(trainings: dict, jobs: int) -> dict:
                     del waiting[name]
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in finished:
-                done[running.pop(future)] = future.result()  # a failure raises here, after those running end
+                name = running.pop(future)
+                if future.exception() is not None:  # said now: it is raised once those running have ended
+                    print(f"training {name} failed: {future.exception()}; waiting for "
+                          f"{', '.join(running.values()) or 'nothing'} to end", file=sys.stderr)
+                    raise future.exception()
+                done[name] = future.result()
     return done
 
 
