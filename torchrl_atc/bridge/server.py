@@ -307,7 +307,8 @@ def _end(entry: _Open) -> None:
 def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | None = None,
           ready_file: str | None = None, secret: str | None = None, owner: str | None = None,
           roots: list[Path] | None = None, private_dir: str | None = None, quiet: bool = False) -> None:
-    """Serve sessions at ``url`` until told to stop (see the module docstring)."""
+    """Serve sessions at ``url`` until told to stop (see the module docstring): a server
+    process's main loop, which ends the process itself when NNG's socket will not close."""
     stop = threading.Event()
     if parent_pid is not None and os.getppid() != parent_pid:  # the parent died before we started
         return
@@ -350,10 +351,19 @@ def serve(url: str | None, *, limits: Limits | None = None, parent_pid: int | No
         if private_dir:
             shutil.rmtree(private_dir, ignore_errors=True)
         # last, and bounded: nng_close itself hung in about 1 of 30 stops while clients kept
-        # sending (the workers gone); the process exits anyway and the OS frees the socket
+        # sending (the workers gone). Then the process leaves at once, everything above done:
+        # pynng's atexit handler (nng_fini) would wait for that close for ever (it did, in about
+        # 1 of 40 stops under load), and the OS frees the socket anyway
         closing = threading.Thread(target=sock.close, daemon=True)
         closing.start()
         closing.join(timeout=2.0)
+        if closing.is_alive():
+            failed = sys.exc_info()[1]
+            if failed is not None:
+                print(f"torchrl-atc simulator: {type(failed).__name__}: {failed}", file=sys.stderr)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(1 if failed is not None else 0)
 
 
 def _answer(ctx: pynng.Context, server: Server, stop: threading.Event) -> None:

@@ -81,20 +81,24 @@ def run(cfg: Config, command: str) -> dict:
     source = ensure_default_source(cfg.data_dir)
     print(f"traffic: {source}")
     out = Path(cfg.out)
-    training = {}
+    trainings = {}  # "preset name": (recipe, its settings, the runs it reads first); one pool for every preset
     for preset in cfg.presets:
         common = dict(source=source, reward=preset, runs=str(out), seed=cfg.seed)
         budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
-        trainings = {  # name: (recipe, its settings, the runs it reads first)
-            "kbsf": (kbsf.fit, kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})), ()),
-            "ppo": (ppo.train, ppo.Config(method="ppo", **common, **budget), ()),
-            "ddmarl": (ppo.train, ppo.Config(method="ddmarl", **common, **budget), ()),
-            "ensemble": (ppo.train, ppo.Config(method="ensemble", **common, **budget), ("kbsf", "ppo")),
-            arbiter.NAME: (arbiter.train, arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})),
-                           ("kbsf", "ppo")),
+        parts = (f"{preset} kbsf", f"{preset} ppo")
+        trainings |= {
+            f"{preset} kbsf": (kbsf.fit, kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})), ()),
+            f"{preset} ppo": (ppo.train, ppo.Config(method="ppo", **common, **budget), ()),
+            f"{preset} ddmarl": (ppo.train, ppo.Config(method="ddmarl", **common, **budget), ()),
+            f"{preset} ensemble": (ppo.train, ppo.Config(method="ensemble", **common, **budget), parts),
+            f"{preset} {arbiter.NAME}": (arbiter.train, arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})),
+                                         parts),
         }
-        done = train_all(trainings, cfg.jobs)
-        training[preset] = {name: done[name] for name in trainings}
+    done = train_all(trainings, cfg.jobs)
+    training = {preset: {} for preset in cfg.presets}
+    for key in trainings:
+        preset, name = key.split(" ")
+        training[preset][name] = done[key]
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
