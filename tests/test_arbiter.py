@@ -4,11 +4,10 @@ the recipe's quick run (``torchrl-atc paper --quick`` trains it)."""
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_atc.cli.main import main
-from torchrl_atc.evaluation import fly_days, score
-from torchrl_atc.evaluation.registry import METHODS, Target
+from torchrl_atc.evaluation.compare import fly_method
+from torchrl_atc.evaluation.registry import Target
 from torchrl_atc.keys import MASK, PLAN
 from torchrl_atc.modules.ensemble import (ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, PlannerArbiter, prefer_kbsf,
                                           teacher_targets)
@@ -90,10 +89,7 @@ def test_evaluation_flies_the_taught_arbitrator_with_its_confidence(taught, trai
     # recipe measured at that τ: the checkpoint carries it
     _, summary = taught
     n = arbiter.QUICK["validation_scenarios"]
-    env, policy = METHODS[arbiter.NAME](Target("medium", "validation", tuple(range(n)), trained[0], "elsa"))
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        row = score(fly_days(env, policy, seed=0), env.base_env.layout["flights"])
-    env.close()
+    row = fly_method(arbiter.NAME, Target("medium", "validation", tuple(range(n)), trained[0], "elsa"))
     assert row["reward_per_aircraft"] == pytest.approx(summary["validation"][arbiter.NAME]["reward_per_aircraft"])
     if summary["confidence"] != 0.5:
         assert row["reward_per_aircraft"] != pytest.approx(summary["validation"]["confidence 0.5"]["reward_per_aircraft"])

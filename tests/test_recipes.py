@@ -1,7 +1,6 @@
 """The recipes' quick settings run end to end and leave what they promise."""
 
 import json
-import os
 import sys
 from dataclasses import replace
 
@@ -133,30 +132,6 @@ def test_learning_ablations_recipe_quick_pairs_each_variant_with_the_reference(t
     assert [KBSFPolicy.load(RunDir(runs / f"variant{k}" / "seed0", "kbsf", "medium").policy).features
             for k in (0, 1)] == ["raw", "compact"]
     assert "## kbsf_features" in (tmp_path / "results.md").read_text()
-
-
-def test_the_paper_trains_two_at_once_each_after_the_runs_it_reads(tmp_path, capsys):
-    from trainings import training as recipe
-
-    def training(name, needs=(), fail=False, seconds=0.5):
-        return recipe, (tmp_path, name, needs, fail, seconds), needs
-
-    done = paper.train_all({"ppo": training("ppo"), "kbsf": training("kbsf"), "ddmarl": training("ddmarl"),
-                            "ensemble": training("ensemble", ("kbsf", "ppo"))}, jobs=2)
-    assert {name: d["name"] for name, d in done.items()} == {n: n for n in ("ppo", "kbsf", "ddmarl", "ensemble")}
-    pids = {d["pid"] for d in done.values()}
-    assert len(pids) == 2 and os.getpid() not in pids  # two processes of their own
-    # a failure starts nothing more, lets the one running end, and is raised here, said at once
-    with pytest.raises(RuntimeError, match="^broken: failed$"):
-        paper.train_all({"broken": training("broken", fail=True), "running": training("running", seconds=3),
-                         "queued": training("queued")}, jobs=2)
-    assert (tmp_path / "running").exists() and not (tmp_path / "queued").exists()
-    assert "training broken failed: broken: failed; waiting for running to end\n" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="^training 'a' needs b, which is not listed before it$"):
-        paper.train_all({"a": training("a", ("b",)), "b": training("b")}, jobs=2)  # never waits for ever
-    # one at a time: in this process, in the order given
-    assert [d["pid"] for d in paper.train_all({"a": training("a"), "b": training("b", ("a",))}, jobs=1).values()] \
-        == [os.getpid()] * 2
 
 
 def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):

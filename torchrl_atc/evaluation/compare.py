@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 from functools import partial
 from pathlib import Path
 
@@ -13,6 +11,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_atc.evaluation.days import fly_days
 from torchrl_atc.evaluation.registry import METHODS, PAIRED, Target, check
 from torchrl_atc.evaluation.scoring import add_avoidable, add_gains, paired, score
+from torchrl_atc.training.jobs import Jobs
 
 
 def evaluate(methods: list[str], presets: list[str], split: str = "test", episodes: int = 30,
@@ -22,13 +21,13 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
     (greedy policies, the same seed for all), with a bar per method on stderr (unless not
     ``progress``). With a ``recorder``
     (:class:`~torchrl_atc.record.RolloutRecorder`), the days of the method ``record`` are
-    logged, each preset on its own topics; that method is flown first, in this process (the
-    recorder is its own). With ``headroom``, the scenarios' unavoidable losses of separation
+    logged, each preset on its own topics; that method is flown in this process (the
+    recorder is its own), last. With ``headroom``, the scenarios' unavoidable losses of separation
     are estimated (:mod:`~torchrl_atc.evaluation.headroom`, the day read on this machine) and
-    every row also gets its avoidable ones. ``jobs`` > 1: that many processes of their own,
-    one torch thread each, fly the other methods and the headroom meanwhile (so ``jobs`` + 1
-    at once while the recorded method flies); each method's days are seeded, so the results
-    are those of ``jobs`` 1 (tests/test_evaluate.py compares them)."""
+    every row also gets its avoidable ones. ``jobs`` > 1: that many processes of their own
+    (:class:`~torchrl_atc.training.jobs.Jobs`) fly the other methods and the headroom
+    meanwhile (so ``jobs`` + 1 at once while the recorded method flies); each method's days
+    are seeded, so the results are those of ``jobs`` 1 (tests/test_evaluate.py compares them)."""
     check(methods, presets, Path(runs), split, episodes, record if recorder is not None else None)
     scenarios = tuple(range(episodes))
     results: dict = {"split": split, "episodes": episodes, "presets": {}}
@@ -36,7 +35,7 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
     flights = {(preset, method): (method, Target(preset, split, scenarios, Path(runs), source), seed,
                                   f"{preset} {method}" if progress else None)
                for preset in presets for method in methods}
-    with _Pool(jobs) as pool:  # one job: each call made where its result is first asked for, in this order
+    with Jobs(jobs) as pool:
         later = {"headroom": pool.submit(unavoidable, source, split, scenarios, progress)} if headroom else {}
         later |= {key: pool.submit(fly_method, *args) for key, args in flights.items() if key[1] != recorded}
         # the recorded method here, meanwhile: the recorder is this process's
@@ -66,36 +65,6 @@ def fly_method(method: str, target: Target, seed: int = 0, progress: str | None 
         days = fly_days(env, policy, seed=seed, on_step=on_step, progress=progress)
     env.close()
     return score(days, base.layout["flights"])
-
-
-class _Pool:
-    """``jobs`` processes of their own (spawned, one torch thread each), or with ``jobs`` 1 no
-    process at all: ``submit`` then runs the call when its result is asked for, in this process."""
-
-    def __init__(self, jobs: int):
-        self.executor = None if jobs == 1 else ProcessPoolExecutor(
-            max_workers=jobs, mp_context=multiprocessing.get_context("spawn"), initializer=torch.set_num_threads,
-            initargs=(1,))
-
-    def submit(self, fn, *args):
-        return self.executor.submit(fn, *args) if self.executor else _Later(partial(fn, *args))
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        if self.executor:
-            self.executor.shutdown(cancel_futures=True)
-
-
-class _Later:
-    """A call made when its ``result`` is first asked for (:class:`_Pool`'s futures with one job)."""
-
-    def __init__(self, call):
-        self.call = call
-
-    def result(self):
-        return self.call()
 
 
 def unavoidable(source: str | None, split: str, scenarios: tuple[int, ...], progress: bool = False) -> list[int]:

@@ -20,10 +20,8 @@ action_distribution.png, training_curves.png (read from the runs' logs), and rol
 
 from __future__ import annotations
 
-import multiprocessing
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -36,6 +34,7 @@ from torchrl_atc.evaluation.registry import TABLE_METHODS, check_target
 from torchrl_atc.evaluation.report import markdown, write
 from torchrl_atc.recipes import arbiter, kbsf, ppo  # the sibling recipes
 from torchrl_atc.record import RolloutRecorder
+from torchrl_atc.training.jobs import run_all
 
 PROG = "python -m torchrl_atc.recipes.paper"
 
@@ -81,24 +80,10 @@ def run(cfg: Config, command: str) -> dict:
     source = ensure_default_source(cfg.data_dir)
     print(f"traffic: {source}")
     out = Path(cfg.out)
-    trainings = {}  # "preset name": (recipe, its settings, the runs it reads first); one pool for every preset
-    for preset in cfg.presets:
-        common = dict(source=source, reward=preset, runs=str(out), seed=cfg.seed)
-        budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
-        parts = (f"{preset} kbsf", f"{preset} ppo")
-        trainings |= {
-            f"{preset} kbsf": (kbsf.fit, kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})), ()),
-            f"{preset} ppo": (ppo.train, ppo.Config(method="ppo", **common, **budget), ()),
-            f"{preset} ddmarl": (ppo.train, ppo.Config(method="ddmarl", **common, **budget), ()),
-            f"{preset} ensemble": (ppo.train, ppo.Config(method="ensemble", **common, **budget), parts),
-            f"{preset} {arbiter.NAME}": (arbiter.train, arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})),
-                                         parts),
-        }
-    done = train_all(trainings, cfg.jobs)
-    training = {preset: {} for preset in cfg.presets}
-    for key in trainings:
-        preset, name = key.split(" ")
-        training[preset][name] = done[key]
+    per_preset = {preset: _trainings(cfg, preset, source, out) for preset in cfg.presets}
+    done = run_all({f"{preset} {name}": (recipe, settings, tuple(f"{preset} {n}" for n in needs))  # one queue
+                    for preset, own in per_preset.items() for name, (recipe, settings, needs) in own.items()}, cfg.jobs)
+    training = {preset: {name: done[f"{preset} {name}"] for name in own} for preset, own in per_preset.items()}
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
@@ -117,37 +102,19 @@ def run(cfg: Config, command: str) -> dict:
     return results | {"training": training}  # each run's summary (its own summary.json holds it too)
 
 
-def train_all(trainings: dict, jobs: int) -> dict:
-    """Run every training of ``trainings`` (name: (recipe function, its settings, the names
-    of the trainings listed before it that it needs)), at most ``jobs`` at once, each started
-    as soon as those it needs have finished, in the order given; returns each one's summary
-    by name. With ``jobs`` 1 they run one after the other in this process. A failure starts
-    nothing more; the trainings already running finish (complete runs, usable as they are),
-    then it is raised."""
-    names = list(trainings)
-    for i, (name, (_, _, needs)) in enumerate(trainings.items()):  # so that every wait ends
-        if missing := [n for n in needs if n not in names[:i]]:
-            raise ValueError(f"training {name!r} needs {', '.join(missing)}, which "
-                             f"{'is' if len(missing) == 1 else 'are'} not listed before it")
-    if jobs == 1:
-        return {name: recipe(settings) for name, (recipe, settings, _) in trainings.items()}
-    done, running = {}, {}
-    waiting = dict(trainings)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        while waiting or running:
-            for name, (recipe, settings, needs) in list(waiting.items()):
-                if len(running) < jobs and all(n in done for n in needs):
-                    running[pool.submit(recipe, settings)] = name
-                    del waiting[name]
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in finished:
-                name = running.pop(future)
-                if future.exception() is not None:  # said now: it is raised once those running have ended
-                    print(f"training {name} failed: {future.exception()}; waiting for "
-                          f"{', '.join(running.values()) or 'nothing'} to end", file=sys.stderr)
-                    raise future.exception()
-                done[name] = future.result()
-    return done
+def _trainings(cfg: Config, preset: str, source: str, out: Path) -> dict:
+    """One preset's trainings, in the order they run one at a time: name: (recipe, its
+    settings, the trainings it reads: each ensemble the KBSF and ppo runs it arbitrates)."""
+    common = dict(source=source, reward=preset, runs=str(out), seed=cfg.seed)
+    budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
+    return {
+        "kbsf": (kbsf.fit, kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})), ()),
+        "ppo": (ppo.train, ppo.Config(method="ppo", **common, **budget), ()),
+        "ddmarl": (ppo.train, ppo.Config(method="ddmarl", **common, **budget), ()),
+        "ensemble": (ppo.train, ppo.Config(method="ensemble", **common, **budget), ("kbsf", "ppo")),
+        arbiter.NAME: (arbiter.train, arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})),
+                       ("kbsf", "ppo")),
+    }
 
 
 def main(argv: list[str] | None = None, prog: str = PROG) -> int:

@@ -5,6 +5,7 @@
   trained one;
 - :mod:`~torchrl_atc.training.checkpoint`: the run folder layout and the one save/load;
 - :mod:`~torchrl_atc.training.metrics`: what the loop logs per batch and per training day.
+- :mod:`~torchrl_atc.training.jobs`: trainings and evaluations in processes of their own, several at once.
 
 The loop itself is the recipe :mod:`torchrl_atc.recipes.ppo`, readable top to bottom.
 """
