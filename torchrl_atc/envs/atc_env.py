@@ -5,7 +5,8 @@ Layout, by TorchRL's multi-agent conventions (the VMAS / PettingZoo wrappers'): 
 N observed neighbours; names and orders in :mod:`torchrl_atc.keys`::
 
     ("aircraft", "observation")  [B, S, L+N·K+18] local, neighbours and grids, flattened in
-                                                 that order: what a deep policy reads
+                                                 that order: what a deep policy reads (the
+                                                 three below are views of its memory)
     ("aircraft", "local")        [B, S, L]       own state (keys.LOCAL_FEATURES), SI units
     ("aircraft", "neighbours")   [B, S, N, K]    N nearest (keys.NEIGHBOUR_FEATURES)
     ("aircraft", "grids")        [B, S, 2, 3, 3] aircraft counts, coarse and fine geohash grids
@@ -276,7 +277,9 @@ class ATCEnv(EnvBase):
     def _to_tensordict(self, out: dict, step: bool) -> TensorDictBase:
         """The session's reply as the environment's output TensorDict, in one pass.
 
-        Every array is shaped in numpy (views, no copies) and wrapped by ``torch.from_numpy``;
+        Every array is shaped in numpy (views, no copies) and wrapped by ``torch.from_numpy``:
+        ``local``, ``neighbours`` and ``grids`` are views of ``observation``'s memory (the
+        session sends the flat rows only), so an in-place change of one shows in the other;
         the TensorDicts are built with ``TensorDict._new_unsafe``, without tensordict's
         per-entry validation (what TorchRL's own gym and brax wrappers do). The layout is
         fixed by the specs, and tests/test_env.py checks what that validation would: every
@@ -284,9 +287,9 @@ class ATCEnv(EnvBase):
         b, s = self.batch_size[0], self.n_slots
         t = torch.from_numpy
         column = (b, s, 1)
-        # numpy's concatenation, not torch.cat: over all of Europe ([1, 1027, 66]) torch.cat took
-        # 2-7 ms with two threads on a busy 2-core machine (11 µs with one), numpy 29 µs
-        flat = np.concatenate([out["local"], out["neighbours"].reshape(b, s, -1), out["grids"].reshape(b, s, -1)], axis=-1)
+        flat = out["observation"]  # local, neighbours, grids: views of it, by the layout's widths
+        n_local, n_nb = len(self.layout["local_features"]), self.layout["n_neighbours"]
+        n_nb_flat = n_nb * len(self.layout["neighbour_features"])
         if step:
             done, terminated = out["agent_done"].reshape(column), out["agent_terminated"].reshape(column)
             truncated, terms, events = done & ~terminated, out["reward_terms"], out["events"]
@@ -296,9 +299,9 @@ class ATCEnv(EnvBase):
             events = np.zeros((b, s, len(self.layout["events"])), dtype=np.float32)
         group = {
             "observation": t(flat),
-            "local": t(out["local"]),
-            "neighbours": t(out["neighbours"]),
-            "grids": t(out["grids"]),
+            "local": t(flat[..., :n_local]),
+            "neighbours": t(flat[..., n_local:n_local + n_nb_flat].reshape(b, s, n_nb, -1)),
+            "grids": t(flat[..., n_local + n_nb_flat:].reshape(b, s, *self.layout["grid_shape"])),
             "mask": t(out["mask"]),
             "flight": t(out["flight"]),
             "info": TensorDict._new_unsafe({"reward_terms": t(terms), "events": t(events)},

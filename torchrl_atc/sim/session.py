@@ -9,8 +9,11 @@ and one across the NNG bridge give identical results.
 Array names and shapes (B scenarios, S slots, N neighbours, float32 unless said; feature
 orders as in :mod:`torchrl_atc.keys`):
 
-    reset/step:  local [B,S,len(LOCAL_FEATURES)], neighbours [B,S,N,len(NEIGHBOUR_FEATURES)],
-                 grids [B,S,*GRID_SHAPE], mask [B,S] bool, flight [B,S] int64 (-1 in empty
+    reset/step:  observation [B,S,L+N·K+G]: each slot's local features (L =
+                 len(LOCAL_FEATURES)), its N neighbours' (K = len(NEIGHBOUR_FEATURES), one
+                 neighbour after the other) and its grids (G = prod(GRID_SHAPE)), in that
+                 order, one row a slot (what a deep policy reads, built once, here);
+                 mask [B,S] bool, flight [B,S] int64 (-1 in empty
                  slots), scenario [B] int64 (index in the split), time_s [B] float64,
                  done/terminated/truncated [B] bool, waiting/active/left [B] int64
     step only:   reward [B,S], reward_terms [B,S,len(REWARD_TERMS)], events
@@ -25,6 +28,7 @@ orders as in :mod:`torchrl_atc.keys`):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -363,17 +367,22 @@ class Session:
         return np.asarray(drawn, dtype=np.int64)
 
     def _pack(self, result, leaving: np.ndarray | None = None) -> dict:
-        """The observation of the whole batch in padded slots, plus the root flags."""
+        """The observation of the whole batch in padded slots, plus the root flags.
+
+        The agents' features are joined into rows first ([A, L+N·K+G], A airborne) and
+        scattered into the slots once: one buffer, where three (local, neighbours, grids)
+        and their concatenation by the environment cost ~15 µs more a step at batch 1."""
         obs = result.observation
         slots = self.slot_map.place(obs.ids, leaving)
         shape = (self.config.batch, self.n_slots)
-        local = np.zeros((*shape, *obs.local.shape[1:]), dtype=np.float32)
-        neighbours = np.zeros((*shape, *obs.neighbours.shape[1:]), dtype=np.float32)
-        grids = np.zeros((*shape, *obs.grids.shape[1:]), dtype=np.float32)
+        n = len(obs.ids)
+        rows = np.concatenate([obs.local, obs.neighbours.reshape(n, math.prod(obs.neighbours.shape[1:])),
+                               obs.grids.reshape(n, math.prod(obs.grids.shape[1:]))], axis=1)
+        observation = np.zeros((*shape, rows.shape[1]), dtype=np.float32)
         mask = np.zeros(shape, dtype=bool)
         flight = np.full(shape, -1, dtype=np.int64)
         where = (obs.scenario, slots)
-        local[where], neighbours[where], grids[where] = obs.local, obs.neighbours, obs.grids
+        observation[where] = rows
         mask[where] = True
         flight[where] = obs.flight
         extra = {}
@@ -385,7 +394,7 @@ class Session:
             extra["plan"][where] = plan(self.sim, self.config.plan_horizon, coordinate=self.config.plan_coordinated,
                                          base=ACTIONS.index(self.config.plan_base))
         return extra | {
-            "local": local, "neighbours": neighbours, "grids": grids, "mask": mask, "flight": flight,
+            "observation": observation, "mask": mask, "flight": flight,
             "scenario": self.scenario_index.copy(), "time_s": result.time_s,
             "done": result.done | result.truncated, "terminated": result.done, "truncated": result.truncated,
             "waiting": result.waiting, "active": result.active, "left": result.left,
