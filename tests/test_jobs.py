@@ -18,6 +18,8 @@ def test_tasks_run_two_at_once_each_after_those_it_needs(tmp_path, capsys):
     assert {name: d["name"] for name, d in done.items()} == {n: n for n in ("ppo", "kbsf", "ddmarl", "ensemble")}
     assert len({d["pid"] for d in done.values()} - {os.getpid()}) == 2  # two processes of their own
     assert {d["threads"] for d in done.values()} == {1}  # one torch thread each
+    lines = {d["pid"]: d["line"] for d in done.values()}
+    assert sorted(lines.values()) == [0, 1]  # each worker's bars on a line of their own
     # a failure starts nothing more, lets the one running end, and is raised here, said at once
     with pytest.raises(RuntimeError, match="^broken: failed$"):
         run_all({"broken": task("broken", fail=True), "running": task("running", seconds=3),

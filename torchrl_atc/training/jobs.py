@@ -4,6 +4,10 @@ Each job is a spawned process (a fresh interpreter: no forked torch or NNG state
 torch thread: two jobs share the 2 cores of a small machine, and networks this small gain
 nothing from more. A job's trainings and days are seeded, so what it returns does not depend
 on where it ran.
+
+Each worker's progress bars keep a terminal line of their own (tqdm's ``position``: the
+worker's number) and write under one lock, so two trainings at once show two bars instead of
+overwriting each other on one line.
 """
 
 from __future__ import annotations
@@ -11,8 +15,10 @@ from __future__ import annotations
 import multiprocessing
 import sys
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from functools import partialmethod
 
 import torch
+from tqdm import tqdm
 
 
 class Jobs:
@@ -22,9 +28,11 @@ class Jobs:
 
     def __init__(self, n: int):
         self.n = n
-        self._pool = None if n == 1 else ProcessPoolExecutor(
-            max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=torch.set_num_threads,
-            initargs=(1,))
+        self._pool = None
+        if n > 1:
+            spawn = multiprocessing.get_context("spawn")
+            self._pool = ProcessPoolExecutor(max_workers=n, mp_context=spawn, initializer=_start_worker,
+                                             initargs=(spawn.Value("i", 0), spawn.RLock()))
 
     def submit(self, fn, *args) -> Future:
         if self._pool is not None:
@@ -42,6 +50,17 @@ class Jobs:
     def __exit__(self, *exc) -> None:
         if self._pool is not None:  # waits for the calls running; those not started are dropped
             self._pool.shutdown(cancel_futures=True)
+
+
+def _start_worker(count, bar_lock) -> None:
+    """A worker's set-up: one torch thread, and the next free line for its progress bars."""
+    torch.set_num_threads(1)
+    with count.get_lock():
+        line, count.value = count.value, count.value + 1
+    # tqdm's documented way to change a default everywhere (its TQDM_POSITION variable is read
+    # when tqdm is imported, before this runs); a bar given its own position keeps it
+    tqdm.__init__ = partialmethod(tqdm.__init__, position=line)
+    tqdm.set_lock(bar_lock)
 
 
 def run_all(tasks: dict, n: int) -> dict:
