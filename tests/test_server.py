@@ -590,7 +590,7 @@ def test_client_refuses_a_reply_of_another_version(sock_url):
     reply = frame_with(encode(Message(P.HELLO | P.REPLY, {"protocol": 2, "pid": 1})), version=P.VERSION + 1)
     with pytest.raises(VersionMismatch, match=rf"version {P.VERSION + 1}\b.*speaks {P.VERSION}\b"):
         decode(bytearray(reply))
-    # a fake server of version 2, on a real socket
+    # a fake server of the next version, on a real socket
     served = []
     with pynng.Rep0(recv_timeout=20_000, send_timeout=5_000) as rep:
         rep.listen(sock_url)

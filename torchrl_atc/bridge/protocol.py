@@ -1,4 +1,4 @@
-"""The wire format between the simulator server and its clients (version 2). Never pickle.
+"""The wire format between the simulator server and its clients (version 3). Never pickle.
 
 A frame is one NNG message::
 
@@ -21,6 +21,7 @@ Requests and their replies (a reply has the request's kind | ``REPLY``):
     SEED       meta: seed -> the order in which scenarios are drawn restarts from it
     RESET      arrays: which [B] bool (optional) -> the observation of the whole batch
     STEP       arrays: action [B, S] int8 -> the transition and the next observation
+               (the arrays of a reply: :mod:`torchrl_atc.sim.session`)
     LOOKAHEAD  -> global next-step reward of each slot's three actions [B, S, 3]
     CLOSE      -> the session ends
     SHUTDOWN   meta: owner (the token of whoever started the server) -> replies, then exits
@@ -41,7 +42,12 @@ may come as a *pointer frame*: the reply's kind, no arrays, and meta ``{"shared_
 bytes of SEGMENT, valid until the client's next request (:mod:`torchrl_atc.bridge.shared_memory`).
 A client that cannot map the segment, or a server that cannot make one, keeps every reply
 inline; a server that does not know the field ignores it, so both sides stay compatible
-within version 2.
+within version 3.
+
+Version 3 (issue 14's seventh round): RESET and STEP replies carry each slot's features as one
+array, ``observation`` [B, S, L+N·K+G], where version 2 sent ``local``, ``neighbours`` and
+``grids``; the frame format is unchanged, and a peer of version 2 is refused at its first frame
+(:class:`VersionMismatch`) rather than failing later on a missing array.
 """
 
 from __future__ import annotations
@@ -54,7 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MAGIC = b"TATC"
-VERSION = 2
+VERSION = 3
 HELLO, CONFIGURE, SEED, RESET, STEP, LOOKAHEAD, SHUTDOWN, CLOSE, ERROR = 1, 2, 3, 4, 5, 6, 7, 8, 15
 REPLY = 0x80
 KIND_NAMES = {
