@@ -19,5 +19,5 @@ def task(settings):
     time.sleep(seconds)
     (folder / name).write_text("")
     with tqdm(total=1, file=io.StringIO()) as bar:
-        line = abs(bar.pos)  # tqdm keeps a given position as -position
+        line = abs(bar.pos), bar.leave  # tqdm keeps a given position as -position
     return {"name": name, "pid": os.getpid(), "threads": torch.get_num_threads(), "line": line}

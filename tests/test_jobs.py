@@ -19,7 +19,8 @@ def test_tasks_run_two_at_once_each_after_those_it_needs(tmp_path, capsys):
     assert len({d["pid"] for d in done.values()} - {os.getpid()}) == 2  # two processes of their own
     assert {d["threads"] for d in done.values()} == {1}  # one torch thread each
     lines = {d["pid"]: d["line"] for d in done.values()}
-    assert sorted(lines.values()) == [0, 1]  # each worker's bars on a line of their own
+    assert sorted(lines.values()) == [(1, False), (2, False)]  # each worker's bars on a line of their
+    # own (0 is this process's) and cleared when they end
     # a failure starts nothing more, lets the one running end, and is raised here, said at once
     with pytest.raises(RuntimeError, match="^broken: failed$"):
         run_all({"broken": task("broken", fail=True), "running": task("running", seconds=3),
@@ -33,3 +34,5 @@ def test_tasks_run_two_at_once_each_after_those_it_needs(tmp_path, capsys):
     with pytest.raises(RuntimeError, match="^alone: failed$"):
         run_all({"alone": task("alone", fail=True), "after": task("after")}, 1)
     assert not (tmp_path / "after").exists()
+    with pytest.raises(ValueError, match="^jobs must be at least 1, got 0$"):
+        run_all({"c": task("c")}, 0)

@@ -587,7 +587,7 @@ def test_server_answers_another_version_with_an_error_naming_both(servers, req, 
 
 
 def test_client_refuses_a_reply_of_another_version(sock_url):
-    reply = frame_with(encode(Message(P.HELLO | P.REPLY, {"protocol": 2, "pid": 1})), version=P.VERSION + 1)
+    reply = frame_with(encode(Message(P.HELLO | P.REPLY, {"protocol": P.VERSION + 1, "pid": 1})), version=P.VERSION + 1)
     with pytest.raises(VersionMismatch, match=rf"version {P.VERSION + 1}\b.*speaks {P.VERSION}\b"):
         decode(bytearray(reply))
     # a fake server of the next version, on a real socket

@@ -5,8 +5,9 @@ Layout, by TorchRL's multi-agent conventions (the VMAS / PettingZoo wrappers'): 
 N observed neighbours; names and orders in :mod:`torchrl_atc.keys`::
 
     ("aircraft", "observation")  [B, S, L+N·K+18] local, neighbours and grids, flattened in
-                                                 that order: what a deep policy reads (the
-                                                 three below are views of its memory)
+                                                 that order: what a deep policy reads (in
+                                                 a step's or reset's output on the CPU, the
+                                                 three below view its memory)
     ("aircraft", "local")        [B, S, L]       own state (keys.LOCAL_FEATURES), SI units
     ("aircraft", "neighbours")   [B, S, N, K]    N nearest (keys.NEIGHBOUR_FEATURES)
     ("aircraft", "grids")        [B, S, 2, 3, 3] aircraft counts, coarse and fine geohash grids

@@ -6,8 +6,10 @@ nothing from more. A job's trainings and days are seeded, so what it returns doe
 on where it ran.
 
 Each worker's progress bars keep a terminal line of their own (tqdm's ``position``: the
-worker's number) and write under one lock, so two trainings at once show two bars instead of
-overwriting each other on one line.
+worker's number, from 1; line 0 is the parent's, which flies a method of ``evaluate`` beside
+them) and are cleared when they end instead of left on the screen (a bar left there is
+redrawn where the cursor is and ends with a newline, over another's line); all write under
+one lock, so two trainings at once show two bars instead of overwriting each other.
 """
 
 from __future__ import annotations
@@ -27,12 +29,16 @@ class Jobs:
     :class:`concurrent.futures.Future` (a failure is its exception, raised by ``result``)."""
 
     def __init__(self, n: int):
+        if n < 1:
+            raise ValueError(f"jobs must be at least 1, got {n}")
         self.n = n
         self._pool = None
         if n > 1:
             spawn = multiprocessing.get_context("spawn")
+            bar_lock = spawn.RLock()
+            tqdm.set_lock(bar_lock)  # the parent's bars too
             self._pool = ProcessPoolExecutor(max_workers=n, mp_context=spawn, initializer=_start_worker,
-                                             initargs=(spawn.Value("i", 0), spawn.RLock()))
+                                             initargs=(spawn.Value("i", 1), bar_lock))
 
     def submit(self, fn, *args) -> Future:
         if self._pool is not None:
@@ -53,13 +59,14 @@ class Jobs:
 
 
 def _start_worker(count, bar_lock) -> None:
-    """A worker's set-up: one torch thread, and the next free line for its progress bars."""
+    """A worker's set-up: one torch thread, and the next free line for its progress bars,
+    cleared when they end."""
     torch.set_num_threads(1)
     with count.get_lock():
         line, count.value = count.value, count.value + 1
     # tqdm's documented way to change a default everywhere (its TQDM_POSITION variable is read
-    # when tqdm is imported, before this runs); a bar given its own position keeps it
-    tqdm.__init__ = partialmethod(tqdm.__init__, position=line)
+    # when tqdm is imported, before this runs); a bar given its own arguments keeps them
+    tqdm.__init__ = partialmethod(tqdm.__init__, position=line, leave=False)
     tqdm.set_lock(bar_lock)
 
 
