@@ -13,8 +13,8 @@ from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import ACTION, EVENT_VALUES, EVENTS, FLIGHT, GROUP, MASK, OBSERVATION, REWARD
 from torchrl_atc.modules.ensemble import (ARBITER_ACTION, DEEP_ACTION, DIFFER, KBSF_ACTION, ChooseAction,
                                           policy_terms_where_differ, prefer_kbsf)
-from torchrl_atc.modules.ppo import (KEYS, aircraft_transitions, categorical_actor, mlp, normalise_advantage, ppo_loss,
-                                     shared_actor, shared_critic)
+from torchrl_atc.modules.ppo import (KEYS, aircraft_transitions, categorical_actor, minibatch_keys, mlp,
+                                     normalise_advantage, ppo_loss, shared_actor, shared_critic)
 from torchrl_atc.recipes import ppo
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
@@ -93,6 +93,14 @@ def test_minibatches_of_aircraft_hold_the_real_aircraft_only(synthetic_day):
     assert flat.batch_size == (int(mask.sum()),) and flat.get(MASK).all()
     torch.testing.assert_close(flat.get(ACTION), batch.get(ACTION)[mask])
     assert set(flat.get(FLIGHT).tolist()) == set(batch.get(FLIGHT)[mask].tolist()) and (flat.get(FLIGHT) >= 0).all()
+    # only what an update reads, the same rows
+    loss, _ = ppo_loss(shared_actor(batch.get(OBSERVATION).shape[-1]), shared_critic(batch.get(OBSERVATION).shape[-1]))
+    keys = minibatch_keys(loss, DIFFER)
+    assert set(keys) == {OBSERVATION, ACTION, KEYS["sample_log_prob"], KEYS["advantage"], KEYS["value_target"],
+                         KEYS["value"], MASK, DIFFER}
+    some = aircraft_transitions(batch, [OBSERVATION, ACTION])
+    assert set(some.keys(True, True)) == {OBSERVATION, ACTION, MASK}
+    assert torch.equal(some.get(OBSERVATION), flat.get(OBSERVATION)) and torch.equal(some.get(ACTION), flat.get(ACTION))
 
 
 def test_a_checkpoint_keeps_the_run_and_resume_trains_on_from_it(synthetic_day, tmp_path):

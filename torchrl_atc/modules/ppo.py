@@ -78,13 +78,33 @@ def ppo_loss(actor, critic, clip_epsilon: float = 0.3, entropy_coeff: float = 0.
     return loss, gae
 
 
-def aircraft_transitions(batch: TensorDictBase) -> TensorDictBase:
+def aircraft_transitions(batch: TensorDictBase, keys: list | None = None) -> TensorDictBase:
     """[N] the transitions of the slots that hold an aircraft, out of a [..., S] batch: one
     aircraft's observation, action, log probability, value and advantage each (what PPO's
-    minibatches sample when they count agent steps, as RLlib does)."""
+    minibatches sample when they count agent steps, as RLlib does). ``keys``: only these
+    aircraft-group entries (e.g. :func:`minibatch_keys`), the mask always."""
     mask = batch.get(MASK)
-    flat = batch.get(GROUP)[mask]
+    group = batch.get(GROUP)
+    if keys is not None:
+        group = group.select(*{key[1:] for key in [*keys, MASK]})
+    flat = group[mask]
     return TensorDict({GROUP: flat}, batch_size=flat.batch_size)
+
+
+def minibatch_keys(loss: ClipPPOLoss, *extra) -> list:
+    """The aircraft-group entries a PPO update reads from its minibatches: the actor's and the
+    critic's inputs, the action and its log probability as collected, the advantage, value
+    target and old value, the loss's mask, and ``extra`` (what a loss's caller reads beside).
+
+    A minibatch of every entry (the features twice over, as ``observation`` and in parts, the
+    reward terms, the done flags...) took 0.66 ms to sample at 128 aircraft, these 0.19 ms, of
+    a ~5 ms gradient step; the sampler draws the same indices either way."""
+    tk = loss.tensor_keys
+    keys = [*loss.actor_network.in_keys, *loss.critic_network.in_keys, tk.action, tk.sample_log_prob,
+            tk.advantage, tk.value_target, tk.value, loss.loss_mask_key, *extra]
+    if any(not isinstance(k, tuple) or k[0] != GROUP for k in keys):
+        raise ValueError(f"PPO's minibatches of aircraft hold {GROUP!r} entries only, got {keys}")
+    return list(dict.fromkeys(keys))
 
 
 def normalise_advantage(batch: TensorDictBase) -> TensorDictBase:

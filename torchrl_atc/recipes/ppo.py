@@ -43,7 +43,7 @@ from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.keys import MASK
 from torchrl_atc.modules import ensemble
-from torchrl_atc.modules.ppo import aircraft_transitions, normalise_advantage, ppo_loss
+from torchrl_atc.modules.ppo import aircraft_transitions, minibatch_keys, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
 from torchrl_atc.sim.config import REWARD_PRESETS
 from torchrl_atc.training import checkpoint, methods, ray_backend
@@ -153,6 +153,7 @@ def train(cfg: Config) -> dict:
     if cfg.arbiter_where_differ:
         loss.reduction = "none"  # a value per aircraft-step, each term averaged over its own steps below
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
+    sampled = minibatch_keys(loss, *([ensemble.DIFFER] if cfg.arbiter_where_differ else []))
 
     iteration, frames_done = 0, 0
     if cfg.resume and run.checkpoint.exists():
@@ -207,7 +208,7 @@ def train(cfg: Config) -> dict:
             gae(batch)
         normalise_advantage(batch)
         buffer.empty()
-        buffer.extend(aircraft_transitions(batch) if cfg.minibatch_of == "aircraft" else batch.reshape(-1))
+        buffer.extend(aircraft_transitions(batch, sampled) if cfg.minibatch_of == "aircraft" else batch.reshape(-1))
 
         # Epochs of minibatches
         losses = []
