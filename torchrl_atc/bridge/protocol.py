@@ -44,7 +44,7 @@ A client that cannot map the segment, or a server that cannot make one, keeps ev
 inline; a server that does not know the field ignores it, so both sides stay compatible
 within version 3.
 
-Version 3 (issue 14's seventh round): RESET and STEP replies carry each slot's features as one
+Version 3: RESET and STEP replies carry each slot's features as one
 array, ``observation`` [B, S, L+N·K+G], where version 2 sent ``local``, ``neighbours`` and
 ``grids``; the frame format is unchanged, and a peer of version 2 is refused at its first frame
 (:class:`VersionMismatch`) rather than failing later on a missing array.

@@ -174,6 +174,8 @@ class ATCEnv(EnvBase):
         n_local, n_nb_feat = len(layout["local_features"]), len(layout["neighbour_features"])
         flag = dict(n=2, dtype=torch.bool, device=self.device)
         n_grid = int(np.prod(layout["grid_shape"]))
+        # where an observation row holds the neighbours (local before, grids after), for _to_tensordict
+        self._neighbours_at, self._neighbours_shape = slice(n_local, n_local + n_nb * n_nb_feat), (n_nb, n_nb_feat)
         group = Composite(
             observation=Unbounded((b, s, n_local + n_nb * n_nb_feat + n_grid), device=self.device),
             local=Unbounded((b, s, n_local), device=self.device),
@@ -288,9 +290,7 @@ class ATCEnv(EnvBase):
         b, s = self.batch_size[0], self.n_slots
         t = torch.from_numpy
         column = (b, s, 1)
-        flat = out["observation"]  # local, neighbours, grids: views of it, by the layout's widths
-        n_local, n_nb = len(self.layout["local_features"]), self.layout["n_neighbours"]
-        n_nb_flat = n_nb * len(self.layout["neighbour_features"])
+        flat, nb = out["observation"], self._neighbours_at  # local, neighbours, grids: views of it
         if step:
             done, terminated = out["agent_done"].reshape(column), out["agent_terminated"].reshape(column)
             truncated, terms, events = done & ~terminated, out["reward_terms"], out["events"]
@@ -300,9 +300,9 @@ class ATCEnv(EnvBase):
             events = np.zeros((b, s, len(self.layout["events"])), dtype=np.float32)
         group = {
             "observation": t(flat),
-            "local": t(flat[..., :n_local]),
-            "neighbours": t(flat[..., n_local:n_local + n_nb_flat].reshape(b, s, n_nb, -1)),
-            "grids": t(flat[..., n_local + n_nb_flat:].reshape(b, s, *self.layout["grid_shape"])),
+            "local": t(flat[..., :nb.start]),
+            "neighbours": t(flat[..., nb].reshape(b, s, *self._neighbours_shape)),
+            "grids": t(flat[..., nb.stop:].reshape(b, s, *self.layout["grid_shape"])),
             "mask": t(out["mask"]),
             "flight": t(out["flight"]),
             "info": TensorDict._new_unsafe({"reward_terms": t(terms), "events": t(events)},

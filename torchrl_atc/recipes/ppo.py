@@ -153,7 +153,8 @@ def train(cfg: Config) -> dict:
     if cfg.arbiter_where_differ:
         loss.reduction = "none"  # a value per aircraft-step, each term averaged over its own steps below
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
-    sampled = minibatch_keys(loss, *([ensemble.DIFFER] if cfg.arbiter_where_differ else []))
+    if cfg.minibatch_of == "aircraft":  # minibatches of aircraft-steps: only what the update reads
+        sampled = minibatch_keys(loss, *([ensemble.DIFFER] if cfg.arbiter_where_differ else []))
 
     iteration, frames_done = 0, 0
     if cfg.resume and run.checkpoint.exists():
