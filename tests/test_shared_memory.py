@@ -90,8 +90,9 @@ def test_a_segment_grows_for_a_bigger_frame_and_no_old_name_stays():
         big = P.Message(P.STEP | P.REPLY, {}, {"x": np.arange(2**19, dtype=np.float64)})  # 4 MiB > the first segment
         pointer = P.decode(arena.pointer_frame(small))
         assert pointer.arrays == {} and pointer.kind == P.STEP | P.REPLY
+        assert pointer.meta["handle_s"] == 0.1  # the meta travels inline, the arrays in the segment
         got = P.decode(reader.frame(pointer.meta["shared_memory"]))
-        assert got.meta == small.meta and np.array_equal(got.arrays["x"], small.arrays["x"])
+        assert got.meta == {} and np.array_equal(got.arrays["x"], small.arrays["x"])
         pointer = P.decode(arena.pointer_frame(big))
         assert pointer.meta["shared_memory"]["name"] != first
         assert np.array_equal(P.decode(reader.frame(pointer.meta["shared_memory"])).arrays["x"], big.arrays["x"])
@@ -107,6 +108,59 @@ def test_a_segment_grows_for_a_bigger_frame_and_no_old_name_stays():
     unconfirmed.end()
     unconfirmed.close()
     assert segments() <= before
+
+
+def test_replies_of_one_layout_write_and_decode_only_their_data(monkeypatch):
+    arena, reader = ReplyArena(), ReplyReader()
+    decoded = []
+    real_decode = P.decode
+    monkeypatch.setattr(shared_memory.P, "decode", lambda frame: decoded.append(1) or real_decode(frame))
+
+    def reply(x, flags, kind=P.STEP | P.REPLY):
+        return P.Message(kind, {"handle_s": float(x.flat[0])}, {"x": x, "flags": flags, "none": np.zeros((0, 3))})
+
+    def sent(msg):
+        pointer = real_decode(arena.pointer_frame(msg)).meta["shared_memory"]
+        return pointer["layout"], reader.message(pointer)
+
+    try:
+        reader.attach(arena.name)
+        arena.acknowledge(reader.mapped)
+        rng = np.random.default_rng(0)
+        layouts = []
+        for step in range(4):  # one layout: the heads written and decoded once, the data every time
+            msg = reply(rng.normal(size=(2, 5)).astype(np.float32), rng.random(7) < 0.5)
+            layout, got = sent(msg)
+            layouts.append(layout)
+            assert got.kind == msg.kind and got.arrays.keys() == msg.arrays.keys()
+            for key in msg.arrays:
+                assert np.array_equal(got.arrays[key], msg.arrays[key]) and got.arrays[key].flags.writeable
+                assert got.arrays[key].dtype == msg.arrays[key].dtype
+        assert len(set(layouts)) == 1 and len(decoded) == 1
+        other = [  # a new shape, kind or byte order: the frame is written whole, under a new id
+            reply(np.ones((3, 5), np.float32), np.ones(7, bool)),
+            reply(np.ones((3, 5), np.float32), np.ones(7, bool), kind=P.RESET | P.REPLY),
+            reply(np.arange(10, dtype=">f8").reshape(2, 5), np.ones(7, bool)),
+            reply(np.arange(10, dtype=">f8").reshape(2, 5), np.zeros(7, bool)),  # big-endian: never reused
+            reply(np.ones((5, 2), np.float32).T, np.ones(7, bool)),  # not C-ordered: never reused
+            reply(np.zeros((5, 2), np.float32).T, np.ones(7, bool)),
+        ]
+        for msg in other:
+            layout, got = sent(msg)
+            assert layout not in layouts
+            layouts.append(layout)
+            assert got.kind == msg.kind
+            for key in msg.arrays:
+                assert np.array_equal(got.arrays[key], msg.arrays[key])
+        assert len(decoded) == 1 + len(other)
+        pointer = real_decode(arena.pointer_frame(other[-1])).meta["shared_memory"]
+        pointer["bytes"] -= 8  # not the size of the layout decoded: decoded in full (and refused)
+        with pytest.raises(P.ProtocolError, match="truncated|runs past"):
+            reader.message(pointer)
+    finally:
+        arena.end()
+        arena.close()
+        reader.close()
 
 
 @pytest.mark.parametrize("pointer, error", [

@@ -37,12 +37,16 @@ A client on the server's machine may add ``"shared_memory": true`` to a CONFIGUR
 a server that can make a POSIX shared memory segment for the session names it in the reply
 (``"shared_memory_segment"``). Every later request of the client names the segment it has
 mapped (meta ``shared_memory_mapped``); once that is the session's, replies that carry arrays
-may come as a *pointer frame*: the reply's kind, no arrays, and meta ``{"shared_memory":
-{"name": SEGMENT, "bytes": N}}``, the reply's own frame (the format above) being the first N
-bytes of SEGMENT, valid until the client's next request (:mod:`torchrl_atc.bridge.shared_memory`).
-A client that cannot map the segment, or a server that cannot make one, keeps every reply
-inline; a server that does not know the field ignores it, so both sides stay compatible
-within version 3.
+may come as a *pointer frame*: the reply's kind, no arrays, the reply's meta and beside it
+``"shared_memory": {"name": SEGMENT, "bytes": N, "layout": ID}``, the reply's arrays being
+the frame (the format above, with empty meta) in the first N bytes of SEGMENT, valid until
+the client's next request (:mod:`torchrl_atc.bridge.shared_memory`). ``layout`` changes
+whenever the server writes the frame whole; while it stays, the frame's heads (everything
+but the arrays' data) are those of the last frame of that id and size, so a client may reuse
+what it decoded of them. A client that cannot map the segment, or a server that cannot make
+one, keeps every reply inline; a server that does not know the field ignores it, and a
+client takes meta from both frames and decodes in full a pointer without ``layout``, so both
+sides stay compatible within version 3.
 
 Version 3: RESET and STEP replies carry each slot's features as one
 array, ``observation`` [B, S, L+N·K+G], where version 2 sent ``local``, ``neighbours`` and
@@ -79,6 +83,8 @@ _HEADER = struct.Struct("<4sHHII")
 _ARRAY_HEAD = struct.Struct("<HBB")
 _DTYPES = [np.dtype(d) for d in ("<i1", "<i2", "<i4", "<i8", "<u1", "<f4", "<f8", "|b1")]
 _DTYPE_CODE = {d: i for i, d in enumerate(_DTYPES)}
+WIRE_DTYPES = frozenset(_DTYPES)
+"""The dtypes a frame carries as they are (another byte order is converted, others refused)."""
 _ARRAY_HEADS = [struct.Struct(f"<HBB{n}Q") for n in range(MAX_NDIM + 1)]  # an array's head and shape
 _PADDING = [b"\0" * n for n in range(8)]
 
@@ -196,6 +202,24 @@ def frame_parts(msg: Message) -> tuple[list, int]:
     if size > MAX_FRAME_BYTES:
         raise ProtocolError(f"frame of {size} bytes exceeds {MAX_FRAME_BYTES}")
     return parts, size
+
+
+def data_offsets(parts: list) -> tuple[int, ...]:
+    """Where each array's data starts in the frame made of :func:`frame_parts`' ``parts``
+    (the header, the meta, then each array's head, padding and data)."""
+    offsets, pos = [], 0
+    for index, part in enumerate(parts):
+        if index >= 2 and index % 3 == 1:
+            offsets.append(pos)
+        pos += memoryview(part).nbytes
+    return tuple(offsets)
+
+
+def array_slots(msg: Message, frame) -> tuple[tuple, ...]:
+    """Each array of ``msg``, decoded from ``frame``, as (name, dtype, shape, offset in
+    ``frame``): what makes the same arrays from another frame of the same heads."""
+    base = np.frombuffer(frame, np.uint8).ctypes.data
+    return tuple((name, a.dtype, a.shape, a.ctypes.data - base) for name, a in msg.arrays.items())
 
 
 def decode(frame: bytes | bytearray | memoryview, max_bytes: int = MAX_FRAME_BYTES) -> Message:

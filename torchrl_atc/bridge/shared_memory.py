@@ -14,11 +14,14 @@ replies by shared memory:
    ``shared_memory_mapped``). The first one that names the session's segment confirms it:
    the server unlinks the name at once (both sides keep their mappings) and from then on
    writes each reply frame that carries arrays, the very frame it would send
-   (:func:`~torchrl_atc.bridge.protocol.encode`'s layout), into the segment, sending over NNG a
-   small frame of the same kind whose meta says where: ``{"shared_memory": {"name": NAME,
-   "bytes": N}}``.
+   (:func:`~torchrl_atc.bridge.protocol.encode`'s layout) but with its meta left out, into
+   the segment, sending over NNG a small frame of the same kind with that meta and where:
+   ``{"shared_memory": {"name": NAME, "bytes": N, "layout": ID}}``. A reply of the same
+   arrays (names, dtypes, shapes) as the last writes only their data, into the heads already
+   there, and keeps the ``layout`` ID.
 3. The client copies the frame out of the segment (one memcpy) and decodes it as if it had
-   come over the socket. The next request is only sent after that copy, and the server only
+   come over the socket, or, for the layout it decoded last, makes its arrays at the offsets
+   it found then. The next request is only sent after that copy, and the server only
    writes while it answers a request, so one segment per session is enough.
 
 A frame that does not fit gets a bigger segment (a new name, unlinked in turn once the client
@@ -39,6 +42,8 @@ import re
 from multiprocessing import resource_tracker
 from multiprocessing.shared_memory import SharedMemory
 
+import numpy as np
+
 from torchrl_atc.bridge import protocol as P
 
 MIN_SEGMENT_BYTES = 2**20
@@ -55,6 +60,8 @@ class ReplyArena:
     def __init__(self):
         self._segment = _make(MIN_SEGMENT_BYTES)
         self._named, self.confirmed, self._ended = True, False, False
+        self._layout = 0  # counts the frames written whole: the id of the heads now in the segment
+        self._key, self._offsets, self._size = None, (), 0
 
     @property
     def name(self) -> str:
@@ -69,16 +76,39 @@ class ReplyArena:
 
     def pointer_frame(self, reply: P.Message) -> bytes:
         """Write ``reply``'s frame into the segment (grown if needed) and return the frame that
-        points to it. Raises ``OSError`` if no bigger segment can be made."""
-        parts, size = P.frame_parts(reply)
-        if self._segment.size < size:
-            self._grow(size)
-        buf, pos = self._segment.buf, 0
-        for part in parts:
-            n = memoryview(part).nbytes
-            buf[pos:pos + n] = part
-            pos += n
-        return P.encode(P.Message(reply.kind, {"shared_memory": {"name": self._segment.name, "bytes": size}}))
+        points to it. Raises ``OSError`` if no bigger segment can be made.
+
+        The frame in the segment has no meta: ``reply``'s meta travels in the pointer frame.
+        A reply of the same kind and arrays (names, dtypes, shapes) as the last one has the
+        same frame but for the arrays' data, so only the data is written, into the heads
+        already there; the pointer's ``layout`` says which heads those are (it changes
+        whenever a frame is written whole), so that the client may skip decoding them again
+        (:meth:`ReplyReader.message`). A STEP reply is ~17 arrays, every step: this saves
+        working out and writing ~50 pieces for ~17 copies."""
+        try:
+            key = (reply.kind, *[(name, a.dtype, a.shape, a.flags.c_contiguous) for name, a in reply.arrays.items()])
+        except AttributeError:  # not every array an ndarray: the whole frame, as P.encode makes it
+            key = None
+        if key is not None and key == self._key:
+            buf = self._segment.buf
+            for offset, a in zip(self._offsets, reply.arrays.values()):
+                if a.nbytes:
+                    buf[offset:offset + a.nbytes] = memoryview(a).cast("B")
+        else:
+            parts, size = P.frame_parts(P.Message(reply.kind, {}, reply.arrays))
+            if self._segment.size < size:
+                self._grow(size)
+            buf, pos = self._segment.buf, 0
+            for part in parts:
+                n = memoryview(part).nbytes
+                buf[pos:pos + n] = part
+                pos += n
+            # only native little-endian C-ordered arrays are written as they are (frame_parts converts others)
+            same = key is not None and all(a.dtype in P.WIRE_DTYPES and a.flags.c_contiguous for a in reply.arrays.values())
+            self._key, self._offsets, self._size = key if same else None, P.data_offsets(parts), size
+            self._layout += 1
+        pointer = {"name": self._segment.name, "bytes": self._size, "layout": self._layout}
+        return P.encode(P.Message(reply.kind, reply.meta | {"shared_memory": pointer}))
 
     def _grow(self, size: int) -> None:
         if self._ended:  # the session ended while this request ran: nothing new to leak
@@ -110,6 +140,8 @@ class ReplyReader:
 
     def __init__(self):
         self._segment: SharedMemory | None = None
+        self._layout_key: tuple | None = None  # (segment, layout id, bytes) of the heads decoded last
+        self._layout: tuple = ()  # their kind, and each array's (name, dtype, shape, offset)
 
     @property
     def mapped(self) -> str | None:
@@ -137,6 +169,24 @@ class ReplyReader:
             raise P.ProtocolError(f"a shared-memory reply of {size} bytes does not fit its "
                                   f"{self._segment.size}-byte segment {self._segment.name}")
         return bytearray(self._segment.buf[:size])
+
+    def message(self, pointer) -> P.Message:
+        """The reply ``pointer`` names, decoded from a private copy (:meth:`frame`).
+
+        A frame of the heads already decoded from this segment (the same ``layout`` id and
+        size, and no meta in the segment) is not decoded again: its arrays are made at the
+        offsets found then, which that decoding validated against a frame of this size."""
+        frame = self.frame(pointer)
+        layout = pointer.get("layout")
+        key = (self._segment.name, layout, len(frame))
+        if type(layout) is int and key == self._layout_key:
+            kind, slots = self._layout
+            return P.Message(kind, {}, {name: np.ndarray(shape, dtype, frame, offset)
+                                        for name, dtype, shape, offset in slots})
+        msg = P.decode(frame)
+        if type(layout) is int and not msg.meta:
+            self._layout_key, self._layout = key, (msg.kind, P.array_slots(msg, frame))
+        return msg
 
     def close(self) -> None:
         if self._segment is not None:
