@@ -167,4 +167,6 @@ def test_bench_env_flies_the_same_days_alone_inproc_and_over_nng(synthetic_day, 
         assert figures[f"{name}_steps_per_s"] * figures[f"{name}_day_seconds"] == pytest.approx(figures["steps"])
     split = figures["nng_seconds_per_day"]
     assert split["server_simulator"] > 0 and sum(split.values()) == pytest.approx(figures["nng_day_seconds"])
-    assert figures["inproc_over_raw"] > 0 and figures["nng_over_raw"] > 0
+    for ratio in ("ratio", "inproc_over_raw", "nng_over_raw"):  # one round: its own ratio, its range that one
+        assert figures[ratio] > 0 and figures[f"{ratio}_range"] == [figures[ratio]] * 2
+    assert figures["ratio"] == pytest.approx(figures["nng_steps_per_s"] / figures["inproc_steps_per_s"])

@@ -149,7 +149,9 @@ def _raw_day(session) -> tuple[float, int, int]:
 def _env(args) -> int:
     """The simulator alone, ATCEnv in-process and ATCEnv over NNG on the same scenarios (the
     first ``--batch`` of the test split, every day), one day of each in turn per round, so
-    that a change of the machine's load falls on all three alike."""
+    that a change of the machine's load falls on all three alike. The ratios of aircraft-steps/s
+    (``ratio``: NNG / in-process, ``inproc_over_raw``, ``nng_over_raw``) are medians of each
+    round's own, with their range (``*_range``); the day seconds are medians over the rounds."""
     from torchrl_atc.envs import ATCEnv
 
     envs = {backend: ATCEnv(args.source, split="test", scenarios=list(range(args.batch)), num_scenarios=args.batch,
@@ -185,9 +187,12 @@ def _env(args) -> int:
         "tensordict_and_torchrl": figures["nng_day_seconds"] - per_day["socket_s"] - per_day["encode_s"]
                                   - per_day["decode_s"],
     }
-    figures["ratio"] = figures["nng_steps_per_s"] / figures["inproc_steps_per_s"]
-    for name in ("inproc", "nng"):
-        figures[f"{name}_over_raw"] = figures[f"{name}_aircraft_steps_per_s"] / figures["raw_aircraft_steps_per_s"]
+    for key, (fast, slow) in {"ratio": ("nng", "inproc"), "inproc_over_raw": ("inproc", "raw"),
+                              "nng_over_raw": ("nng", "raw")}.items():
+        # each round's own ratio: the days of a round are flown back to back, so a change of
+        # the machine's speed between rounds falls on both sides of it
+        rounds = [(a[2] / a[0]) / (b[2] / b[0]) for a, b in zip(runs[fast][1:], runs[slow][1:])]
+        figures[key], figures[f"{key}_range"] = statistics.median(rounds), [min(rounds), max(rounds)]
     emit(figures, args.json)
     return 0
 

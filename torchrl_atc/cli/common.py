@@ -44,8 +44,15 @@ def emit(figures: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(figures, indent=2, default=str))
         return
+    def shown(value):
+        if isinstance(value, float):
+            return f"{value:,.4g}" if abs(value) < 1e4 else f"{value:,.0f}"
+        if isinstance(value, list):
+            return "[" + ", ".join(str(shown(v)) for v in value) + "]"
+        if isinstance(value, dict):
+            return "{" + ", ".join(f"{k}: {shown(v)}" for k, v in value.items()) + "}"
+        return value
+
     width = max((len(k) for k in figures), default=0)
     for key, value in figures.items():
-        if isinstance(value, float):
-            value = f"{value:,.4g}" if abs(value) < 1e4 else f"{value:,.0f}"
-        print(f"{key:<{width}}  {value}")
+        print(f"{key:<{width}}  {shown(value)}")
