@@ -73,9 +73,11 @@ def measure(transport: str, args, scratch: str) -> dict:
         for name in ("requests", "replies"):
             os.mkfifo(f"{scratch}/{name}", 0o600)
     server = subprocess.Popen([sys.executable, __file__, "--serve", transport, where, str(args.work_ms / 1000)])
+    close = []
     try:
         if transport == "nng":
             sock = pynng.Req0(resend_time=-1)
+            close.append(sock.close)
             sock.dial(where, block=False)  # connects once the child listens; the first send waits
 
             def request():
@@ -83,6 +85,7 @@ def measure(transport: str, args, scratch: str) -> dict:
                 sock.recv()
         else:
             requests, replies = os.open(f"{where}/requests", os.O_WRONLY), os.open(f"{where}/replies", os.O_RDONLY)
+            close += [lambda: os.close(requests), lambda: os.close(replies)]
 
             def request():
                 os.write(requests, MESSAGE)
@@ -101,6 +104,8 @@ def measure(transport: str, args, scratch: str) -> dict:
             per_round.append((switches(os.getpid()) + switches(server.pid) - before) / args.requests)
             overheads.append(waited / args.requests - args.work_ms / 1000)
     finally:
+        for done in close:
+            done()
         server.kill()
         server.wait()
     return {"overhead_us": statistics.median(overheads) * 1e6, "context_switches": statistics.median(per_round)}

@@ -201,7 +201,7 @@ def test_header_defects():
     malformed(raw_frame(meta_len=100), "truncated inside its meta")
 
 
-@pytest.mark.parametrize("version", [0, 1, 2, 4, 0xFFFF])  # 2: before the one observation array
+@pytest.mark.parametrize("version", [0, 1, 2, 3, 5, 0xFFFF])  # 3: meta in the segment; 2: no observation array
 def test_another_version_raises_version_mismatch(version):
     bad = bytearray(small_frame())
     struct.pack_into("<H", bad, 4, version)

@@ -56,6 +56,7 @@ def test_spawned_replies_come_through_shared_memory_and_equal_the_sessions(setti
                 assert np.array_equal(mine[key], theirs[key]), (step, key)
                 assert theirs[key].flags.writeable
         assert remote.timings["shared_memory_replies"] == len(pairs)
+        assert remote.timings["server_s"] > 0  # the replies' meta (handle_s) came with their pointers
     finally:
         remote.close()
 
@@ -144,6 +145,9 @@ def test_replies_of_one_layout_write_and_decode_only_their_data(monkeypatch):
             reply(np.arange(10, dtype=">f8").reshape(2, 5), np.zeros(7, bool)),  # big-endian: never reused
             reply(np.ones((5, 2), np.float32).T, np.ones(7, bool)),  # not C-ordered: never reused
             reply(np.zeros((5, 2), np.float32).T, np.ones(7, bool)),
+            P.Message(P.STEP | P.REPLY, {}, {"flags": np.ones(7, bool), "x": np.ones((2, 5), np.float32),
+                                             "none": np.zeros((0, 3))}),  # the same arrays in another order
+            reply(np.ones((2, 5), np.float32), np.ones(7, bool)),
         ]
         for msg in other:
             layout, got = sent(msg)
@@ -153,6 +157,11 @@ def test_replies_of_one_layout_write_and_decode_only_their_data(monkeypatch):
             for key in msg.arrays:
                 assert np.array_equal(got.arrays[key], msg.arrays[key])
         assert len(decoded) == 1 + len(other)
+        unlaid = dict(real_decode(arena.pointer_frame(other[-1])).meta["shared_memory"])
+        del unlaid["layout"]  # a pointer without a layout: decoded in full, every time
+        for _ in range(2):
+            assert np.array_equal(reader.message(unlaid).arrays["x"], other[-1].arrays["x"])
+        assert len(decoded) == 3 + len(other)
         pointer = real_decode(arena.pointer_frame(other[-1])).meta["shared_memory"]
         pointer["bytes"] -= 8  # not the size of the layout decoded: decoded in full (and refused)
         with pytest.raises(P.ProtocolError, match="truncated|runs past"):

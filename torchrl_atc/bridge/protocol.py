@@ -1,4 +1,4 @@
-"""The wire format between the simulator server and its clients (version 3). Never pickle.
+"""The wire format between the simulator server and its clients (version 4). Never pickle.
 
 A frame is one NNG message::
 
@@ -44,14 +44,13 @@ the client's next request (:mod:`torchrl_atc.bridge.shared_memory`). ``layout`` 
 whenever the server writes the frame whole; while it stays, the frame's heads (everything
 but the arrays' data) are those of the last frame of that id and size, so a client may reuse
 what it decoded of them. A client that cannot map the segment, or a server that cannot make
-one, keeps every reply inline; a server that does not know the field ignores it, and a
-client takes meta from both frames and decodes in full a pointer without ``layout``, so both
-sides stay compatible within version 3.
+one, keeps every reply inline; a server that does not know the field ignores it.
 
-Version 3: RESET and STEP replies carry each slot's features as one
-array, ``observation`` [B, S, L+N·K+G], where version 2 sent ``local``, ``neighbours`` and
-``grids``; the frame format is unchanged, and a peer of version 2 is refused at its first frame
-(:class:`VersionMismatch`) rather than failing later on a missing array.
+Version 4: a pointer frame carries the reply's meta and a ``layout``, and the frame in the
+segment has empty meta, where version 3 put the meta in the segment; a client of version 3
+would have lost it silently, so it is refused at its first frame (:class:`VersionMismatch`).
+Version 3: RESET and STEP replies carry each slot's features as one array, ``observation``
+[B, S, L+N·K+G], where version 2 sent ``local``, ``neighbours`` and ``grids``.
 """
 
 from __future__ import annotations
@@ -64,7 +63,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MAGIC = b"TATC"
-VERSION = 3
+VERSION = 4
 HELLO, CONFIGURE, SEED, RESET, STEP, LOOKAHEAD, SHUTDOWN, CLOSE, ERROR = 1, 2, 3, 4, 5, 6, 7, 8, 15
 REPLY = 0x80
 KIND_NAMES = {
@@ -80,6 +79,8 @@ MAX_ARRAYS = 64
 MAX_NDIM = 6
 
 _HEADER = struct.Struct("<4sHHII")
+HEADER_BYTES = _HEADER.size
+"""The fixed header's length: magic, version, kind, meta length and array count."""
 _ARRAY_HEAD = struct.Struct("<HBB")
 _DTYPES = [np.dtype(d) for d in ("<i1", "<i2", "<i4", "<i8", "<u1", "<f4", "<f8", "|b1")]
 _DTYPE_CODE = {d: i for i, d in enumerate(_DTYPES)}

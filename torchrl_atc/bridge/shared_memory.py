@@ -16,9 +16,10 @@ replies by shared memory:
    writes each reply frame that carries arrays, the very frame it would send
    (:func:`~torchrl_atc.bridge.protocol.encode`'s layout) but with its meta left out, into
    the segment, sending over NNG a small frame of the same kind with that meta and where:
-   ``{"shared_memory": {"name": NAME, "bytes": N, "layout": ID}}``. A reply of the same
-   arrays (names, dtypes, shapes) as the last writes only their data, into the heads already
-   there, and keeps the ``layout`` ID.
+   ``{"shared_memory": {"name": NAME, "bytes": N, "layout": ID}}``. A reply of the same kind
+   and arrays (names in the same order, dtypes, shapes) as the last, every one a C-ordered
+   native little-endian ndarray, writes only their data, into the heads already there, and
+   keeps the ``layout`` ID.
 3. The client copies the frame out of the segment (one memcpy) and decodes it as if it had
    come over the socket, or, for the layout it decoded last, makes its arrays at the offsets
    it found then. The next request is only sent after that copy, and the server only
@@ -79,12 +80,14 @@ class ReplyArena:
         points to it. Raises ``OSError`` if no bigger segment can be made.
 
         The frame in the segment has no meta: ``reply``'s meta travels in the pointer frame.
-        A reply of the same kind and arrays (names, dtypes, shapes) as the last one has the
-        same frame but for the arrays' data, so only the data is written, into the heads
-        already there; the pointer's ``layout`` says which heads those are (it changes
-        whenever a frame is written whole), so that the client may skip decoding them again
-        (:meth:`ReplyReader.message`). A STEP reply is ~17 arrays, every step: this saves
-        working out and writing ~50 pieces for ~17 copies."""
+        A reply of the same kind and arrays (names in the same order, dtypes, shapes) as the
+        last one has the same frame but for the arrays' data, so only the data is written,
+        into the heads already there, where every array is a C-ordered ndarray of a wire
+        dtype (:data:`~torchrl_atc.bridge.protocol.WIRE_DTYPES`, written as it is); others are
+        written whole each time. The pointer's ``layout`` says which heads those are (it
+        changes whenever a frame is written whole), so that the client may skip decoding them
+        again (:meth:`ReplyReader.message`). A STEP reply is ~17 arrays, every step: this
+        saves working out and writing ~50 pieces for ~17 copies."""
         try:
             key = (reply.kind, *[(name, a.dtype, a.shape, a.flags.c_contiguous) for name, a in reply.arrays.items()])
         except AttributeError:  # not every array an ndarray: the whole frame, as P.encode makes it
@@ -96,6 +99,7 @@ class ReplyArena:
                     buf[offset:offset + a.nbytes] = memoryview(a).cast("B")
         else:
             parts, size = P.frame_parts(P.Message(reply.kind, {}, reply.arrays))
+            self._key = None  # the heads are being overwritten
             if self._segment.size < size:
                 self._grow(size)
             buf, pos = self._segment.buf, 0
@@ -140,7 +144,7 @@ class ReplyReader:
 
     def __init__(self):
         self._segment: SharedMemory | None = None
-        self._layout_key: tuple | None = None  # (segment, layout id, bytes) of the heads decoded last
+        self._layout_key: tuple | None = None  # (segment, layout id, bytes, header) of the heads decoded last
         self._layout: tuple = ()  # their kind, and each array's (name, dtype, shape, offset)
 
     @property
@@ -173,12 +177,13 @@ class ReplyReader:
     def message(self, pointer) -> P.Message:
         """The reply ``pointer`` names, decoded from a private copy (:meth:`frame`).
 
-        A frame of the heads already decoded from this segment (the same ``layout`` id and
-        size, and no meta in the segment) is not decoded again: its arrays are made at the
-        offsets found then, which that decoding validated against a frame of this size."""
+        A frame of the heads already decoded from this segment (the same ``layout`` id, size
+        and header, and no meta in the segment) is not decoded again: its arrays are made at
+        the offsets found then, which that decoding validated against a frame of this size.
+        A pointer without ``layout`` is decoded in full."""
         frame = self.frame(pointer)
         layout = pointer.get("layout")
-        key = (self._segment.name, layout, len(frame))
+        key = (self._segment.name, layout, len(frame), bytes(frame[:P.HEADER_BYTES]))
         if type(layout) is int and key == self._layout_key:
             kind, slots = self._layout
             return P.Message(kind, {}, {name: np.ndarray(shape, dtype, frame, offset)
@@ -189,6 +194,7 @@ class ReplyReader:
         return msg
 
     def close(self) -> None:
+        self._layout_key = None
         if self._segment is not None:
             self._segment.close()
             self._segment = None
