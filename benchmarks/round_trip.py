@@ -16,6 +16,7 @@ bench`` command: it measures the machine and NNG, not the project (benchmarks/RE
 """
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -73,11 +74,11 @@ def measure(transport: str, args, scratch: str) -> dict:
         for name in ("requests", "replies"):
             os.mkfifo(f"{scratch}/{name}", 0o600)
     server = subprocess.Popen([sys.executable, __file__, "--serve", transport, where, str(args.work_ms / 1000)])
-    close = []
-    try:
+    with contextlib.ExitStack() as opened:
+        opened.callback(server.wait)
+        opened.callback(server.kill)
         if transport == "nng":
-            sock = pynng.Req0(resend_time=-1)
-            close.append(sock.close)
+            sock = opened.enter_context(pynng.Req0(resend_time=-1))
             sock.dial(where, block=False)  # connects once the child listens; the first send waits
 
             def request():
@@ -85,7 +86,8 @@ def measure(transport: str, args, scratch: str) -> dict:
                 sock.recv()
         else:
             requests, replies = os.open(f"{where}/requests", os.O_WRONLY), os.open(f"{where}/replies", os.O_RDONLY)
-            close += [lambda: os.close(requests), lambda: os.close(replies)]
+            opened.callback(os.close, requests)
+            opened.callback(os.close, replies)
 
             def request():
                 os.write(requests, MESSAGE)
@@ -103,11 +105,6 @@ def measure(transport: str, args, scratch: str) -> dict:
                 waited += time.perf_counter() - start
             per_round.append((switches(os.getpid()) + switches(server.pid) - before) / args.requests)
             overheads.append(waited / args.requests - args.work_ms / 1000)
-    finally:
-        for done in close:
-            done()
-        server.kill()
-        server.wait()
     return {"overhead_us": statistics.median(overheads) * 1e6, "context_switches": statistics.median(per_round)}
 
 

@@ -158,10 +158,10 @@ def test_replies_of_one_layout_write_and_decode_only_their_data(monkeypatch):
                 assert np.array_equal(got.arrays[key], msg.arrays[key])
         assert len(decoded) == 1 + len(other)
         unlaid = dict(real_decode(arena.pointer_frame(other[-1])).meta["shared_memory"])
-        del unlaid["layout"]  # a pointer without a layout: decoded in full, every time
-        for _ in range(2):
-            assert np.array_equal(reader.message(unlaid).arrays["x"], other[-1].arrays["x"])
-        assert len(decoded) == 3 + len(other)
+        for layout in (None, "1", True, 1.0):  # without a whole layout id the heads cannot be trusted
+            unlaid["layout"] = layout
+            with pytest.raises(P.ProtocolError, match="whole layout id"):
+                reader.message(unlaid)
         pointer = real_decode(arena.pointer_frame(other[-1])).meta["shared_memory"]
         pointer["bytes"] -= 8  # not the size of the layout decoded: decoded in full (and refused)
         with pytest.raises(P.ProtocolError, match="truncated|runs past"):

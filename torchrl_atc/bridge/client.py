@@ -141,9 +141,9 @@ class SimClient:
         if pointer is not None:
             if self._replies.mapped is None:
                 raise P.ProtocolError(f"a {reply.name} came through shared memory, which this client did not set up")
-            inline = reply.meta
-            reply = self._replies.message(pointer)  # the reply's meta came in the pointer frame
-            reply.meta = reply.meta | {k: v for k, v in inline.items() if k != "shared_memory"}
+            meta = {k: v for k, v in reply.meta.items() if k != "shared_memory"}  # the reply's, beside the pointer
+            reply = self._replies.message(pointer)
+            reply.meta = meta
             t["shared_memory_replies"] += 1
         t["requests"] += 1
         t["encode_s"] += t1 - t0

@@ -163,14 +163,15 @@ class Message:
 
 def encode(msg: Message) -> bytes:
     """The frame of ``msg`` (arrays are converted to little-endian, C order)."""
-    parts, _ = frame_parts(msg)
-    return b"".join(parts)
+    return b"".join(frame_parts(msg)[0])
 
 
-def frame_parts(msg: Message) -> tuple[list, int]:
-    """The pieces of ``msg``'s frame, in order, and its size in bytes: what :func:`encode`
-    joins, or what :class:`~torchrl_atc.bridge.shared_memory.ReplyArena` writes into shared
-    memory. An array's piece is a byte view of it, not a copy.
+def frame_parts(msg: Message) -> tuple[list, int, list[int]]:
+    """The pieces of ``msg``'s frame, in order, its size in bytes, and where each array's data
+    starts in it: what :func:`encode` joins, or what
+    :class:`~torchrl_atc.bridge.shared_memory.ReplyArena` writes into shared memory (and, at
+    those offsets, the data alone of a next reply of the same heads). An array's piece is a
+    byte view of it, not a copy.
 
     A STEP reply carries about twenty arrays, each step: the loop here is kept to a few
     C-level calls per array (a compiled header per dimension count, the array's own buffer)."""
@@ -180,7 +181,7 @@ def frame_parts(msg: Message) -> tuple[list, int]:
     if len(msg.arrays) > MAX_ARRAYS:
         raise ProtocolError(f"{len(msg.arrays)} arrays exceed {MAX_ARRAYS}")
     parts = [_HEADER.pack(MAGIC, VERSION, msg.kind, len(meta), len(msg.arrays)), meta]
-    size = _HEADER.size + len(meta)
+    size, offsets = _HEADER.size + len(meta), []
     for name, array in msg.arrays.items():
         a = np.asarray(array)
         code = _DTYPE_CODE.get(a.dtype)
@@ -199,21 +200,11 @@ def frame_parts(msg: Message) -> tuple[list, int]:
         pad = -size % 8
         data = memoryview(a).cast("B") if a.size else b""
         parts += [head, _PADDING[pad], data]
+        offsets.append(size + pad)
         size += pad + a.nbytes
     if size > MAX_FRAME_BYTES:
         raise ProtocolError(f"frame of {size} bytes exceeds {MAX_FRAME_BYTES}")
-    return parts, size
-
-
-def data_offsets(parts: list) -> tuple[int, ...]:
-    """Where each array's data starts in the frame made of :func:`frame_parts`' ``parts``
-    (the header, the meta, then each array's head, padding and data)."""
-    offsets, pos = [], 0
-    for index, part in enumerate(parts):
-        if index >= 2 and index % 3 == 1:
-            offsets.append(pos)
-        pos += memoryview(part).nbytes
-    return tuple(offsets)
+    return parts, size, offsets
 
 
 def array_slots(msg: Message, frame) -> tuple[tuple, ...]:

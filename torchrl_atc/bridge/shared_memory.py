@@ -98,7 +98,7 @@ class ReplyArena:
                 if a.nbytes:
                     buf[offset:offset + a.nbytes] = memoryview(a).cast("B")
         else:
-            parts, size = P.frame_parts(P.Message(reply.kind, {}, reply.arrays))
+            parts, size, offsets = P.frame_parts(P.Message(reply.kind, {}, reply.arrays))
             self._key = None  # the heads are being overwritten
             if self._segment.size < size:
                 self._grow(size)
@@ -109,7 +109,7 @@ class ReplyArena:
                 pos += n
             # only native little-endian C-ordered arrays are written as they are (frame_parts converts others)
             same = key is not None and all(a.dtype in P.WIRE_DTYPES and a.flags.c_contiguous for a in reply.arrays.values())
-            self._key, self._offsets, self._size = key if same else None, P.data_offsets(parts), size
+            self._key, self._offsets, self._size = key if same else None, offsets, size
             self._layout += 1
         pointer = {"name": self._segment.name, "bytes": self._size, "layout": self._layout}
         return P.encode(P.Message(reply.kind, reply.meta | {"shared_memory": pointer}))
@@ -178,19 +178,20 @@ class ReplyReader:
         """The reply ``pointer`` names, decoded from a private copy (:meth:`frame`).
 
         A frame of the heads already decoded from this segment (the same ``layout`` id, size
-        and header, and no meta in the segment) is not decoded again: its arrays are made at
-        the offsets found then, which that decoding validated against a frame of this size.
-        A pointer without ``layout`` is decoded in full."""
+        and header) is not decoded again: its arrays are made at the offsets found then, which
+        that decoding validated against a frame of this size. The reply's meta is the pointer
+        frame's: the segment's frame has none."""
         frame = self.frame(pointer)
         layout = pointer.get("layout")
+        if type(layout) is not int:
+            raise P.ProtocolError(f"a shared-memory reply needs a whole layout id, got {str(layout)[:80]}")
         key = (self._segment.name, layout, len(frame), bytes(frame[:P.HEADER_BYTES]))
-        if type(layout) is int and key == self._layout_key:
+        if key == self._layout_key:
             kind, slots = self._layout
             return P.Message(kind, {}, {name: np.ndarray(shape, dtype, frame, offset)
                                         for name, dtype, shape, offset in slots})
         msg = P.decode(frame)
-        if type(layout) is int and not msg.meta:
-            self._layout_key, self._layout = key, (msg.kind, P.array_slots(msg, frame))
+        self._layout_key, self._layout = key, (msg.kind, P.array_slots(msg, frame))
         return msg
 
     def close(self) -> None:

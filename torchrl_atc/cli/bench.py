@@ -191,7 +191,8 @@ def _env(args) -> int:
                               "nng_over_raw": ("nng", "raw")}.items():
         # each round's own ratio: the days of a round are flown back to back, so a change of
         # the machine's speed between rounds falls on both sides of it
-        rounds = [(a[2] / a[0]) / (b[2] / b[0]) for a, b in zip(runs[fast][1:], runs[slow][1:])]
+        rounds = [(agents_a / seconds_a) / (agents_b / seconds_b)  # aircraft-steps/s, (seconds, steps, aircraft-steps) a day
+                  for (seconds_a, _, agents_a), (seconds_b, _, agents_b) in zip(runs[fast][1:], runs[slow][1:])]
         figures[key], figures[f"{key}_range"] = statistics.median(rounds), [min(rounds), max(rounds)]
     emit(figures, args.json)
     return 0
