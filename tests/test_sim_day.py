@@ -162,41 +162,27 @@ def test_an_aircraft_flies_the_same_whatever_else_is_flown_with_it(elsa):
         r = sim.step(np.full(len(ids), KEEP))
 
 
-@pytest.mark.parametrize("direct_max", [0, 1 << 40])
-def test_candidate_pairs_from_the_tree_or_all_cosines_reproduce_the_reference(monkeypatch, direct_max):
-    # the prediction's candidate pairs come from all pairwise cosines for small days and
-    # from a tree for large ones: either way, the recorded reference is reproduced
-    from sim_reference import REFERENCE, differences, fly
-
-    from torchrl_atc.sim import proximity
-
-    monkeypatch.setattr(proximity, "DIRECT_PAIRS_MAX", direct_max)
-    reference = np.load(REFERENCE)
-    for run in ("alone_default", "batch4"):
-        assert not differences(run, fly(run), reference), run
-
-
-def test_pruned_prediction_equals_the_full_measurement(elsa, monkeypatch):
-    # 16 scenarios at once give a few thousand candidate pairs at the peak: with pruning from
-    # the first pair, every predicted feature comes out the same to the bit, from fewer
-    # measured pair trajectories
-    from torchrl_atc.sim import prediction
+@pytest.mark.parametrize("vertical_rule", [True, False])
+def test_pruned_prediction_equals_the_exhaustive_measurement(elsa, vertical_rule):
+    # 16 scenarios at once up to the morning peak, random speed changes (agents at the edges of
+    # their band among them): the bounds skip most pairs and chunks, and every predicted feature
+    # comes out the same to the bit as measuring every pair of a scenario in every interval; the
+    # observation reports it
+    from torchrl_atc.keys import LOCAL_FEATURES
+    from torchrl_atc.sim.prediction import predict
 
     shifts = ScenarioSet.of_split(elsa, "test").shifts_batch(np.arange(16))
-    measured, closest = {}, prediction._closest
-
-    def fly(prune_from):
-        monkeypatch.setattr(prediction, "PRUNE_FROM_PAIRS", prune_from)
-        rows = []
-        monkeypatch.setattr(prediction, "_closest", lambda r, *a: rows.append(len(r)) or closest(r, *a))
-        sim, rng, local = Simulator(elsa), np.random.default_rng(3), []
-        r = sim.reset(shifts)
-        for _ in range(70):  # past the morning peak
-            local.append(r.observation.local.copy())
-            r = sim.step(rng.integers(0, 3, len(r.observation.ids)))
-        measured[prune_from] = sum(rows)
-        return local
-
-    full, pruned = fly(10**9), fly(0)
-    assert all(np.array_equal(a, b) for a, b in zip(full, pruned, strict=True))
-    assert measured[0] < measured[10**9]
+    sim, rng = Simulator(elsa, SimConfig(vertical_rule=vertical_rule)), np.random.default_rng(3)
+    r = sim.reset(shifts)
+    columns = [LOCAL_FEATURES.index(f"predicted_{name}") for name in ("miss_m", "miss_s", "miss_faster_m", "miss_slower_m")]
+    close = at_edge = 0
+    for step in range(70):
+        if step % 10 == 9:
+            pruned, full = predict(sim, 5, 4), predict(sim, 5, 4, exhaustive=True)
+            for name, column in zip(("miss_m", "miss_s", "miss_faster_m", "miss_slower_m"), columns):
+                assert np.array_equal(getattr(pruned, name), getattr(full, name)), (step, name)
+                assert np.array_equal(getattr(pruned, name).astype(np.float32), r.observation.local[:, column])
+            close += int((full.miss_m < 50_000.0).sum())
+            at_edge += int((np.abs(sim.offset_mps[sim.active_ids]) == sim.config.max_speed_offset_mps).sum())
+        r = sim.step(rng.integers(0, 3, len(r.observation.ids)))
+    assert close > 50 and at_edge > 0  # passes within the cap to get right, and agents whose faster or slower is its keep

@@ -311,21 +311,20 @@ def test_predicted_closest_pass_follows_turns_a_straight_line_misses():
     assert miss["miss_m"] < 1_000.0 and miss["miss_s"] == pytest.approx(100_000 / V, abs=30.0)
 
 
-def test_pruned_prediction_keeps_a_pass_a_faster_segment_brings_within_the_cap(monkeypatch):
+def test_pruned_prediction_keeps_a_pass_a_faster_segment_brings_within_the_cap():
     # A flies its first 10 km at 20 m/s, then 250 m/s: a speed step faster leaves the slow
     # stretch 100 s early and is 25 km further along 20 min later, four times what 5 m/s for
     # 20 min would give. B crosses A's track 220 km north; only A's faster trajectory passes
-    # within the 50 km cap, and pruning must keep it (it did not while it bounded the drift by
-    # the speed step alone)
-    from torchrl_atc.sim import prediction
+    # within the 50 km cap, and the bounds must keep it (they did not while they bounded the
+    # drift by the speed step alone)
+    from torchrl_atc.sim.prediction import predict
 
     a = [(0.0, 0.0, 350.0, 0.0), (10e3 / DEG_M, 0.0, 350.0, 500.0), (410e3 / DEG_M, 0.0, 350.0, 2100.0)]
     lat = 220e3 / DEG_M
     b = [(lat, -240e3 / DEG_M, 350.0, 0.0), (lat, 300e3 / DEG_M, 350.0, 540e3 / 250.0)]
-    predicted = []
-    for prune_from in (0, 10**9):
-        monkeypatch.setattr(prediction, "PRUNE_FROM_PAIRS", prune_from)
-        predicted.append(_predicted(Simulator(plans([a, b])).reset(np.zeros((1, 2))), 0))
-    pruned, full = predicted
-    assert pruned == full
-    assert full["miss_m"] == 50_000.0 and 40_000.0 < full["miss_faster_m"] < 50_000.0
+    sim = Simulator(plans([a, b]))
+    observed = _predicted(sim.reset(np.zeros((1, 2))), 0)
+    pruned, full = predict(sim, 5, 4), predict(sim, 5, 4, exhaustive=True)
+    for name in ("miss_m", "miss_s", "miss_faster_m", "miss_slower_m"):
+        assert getattr(pruned, name)[0] == getattr(full, name)[0] == pytest.approx(float(observed[name]), rel=1e-6)
+    assert full.miss_m[0] == 50_000.0 and 40_000.0 < full.miss_faster_m[0] < 50_000.0

@@ -1,36 +1,81 @@
 """Conflict prediction from flight plans: how close each aircraft will pass anyone in the
-next minutes if all keep their speeds, and if it alone flies a speed step faster or slower
-(numpy only).
+next minutes if all keep their speeds, and if it alone flies a speed step faster or slower.
 
 What medium-term conflict detection tools show a controller: every aircraft's trajectory
 along its planned route (turns and level changes included, not a straight extrapolation),
 those that will enter the sector in that time included (their flight plans are known), and
 the smallest horizontal distance to anyone at less than the vertical minimum. The
-trajectories are flown with the simulator's own kinematics over the whole horizon at once
-(:func:`~torchrl_atc.sim.kinematics.fly`, speeds held); between samples relative motion is
+trajectories are flown with the simulator's own kinematics (:func:`~torchrl_atc.sim.kinematics.fly`,
+speeds held) and sampled every ``horizon / samples``; between samples relative motion is
 linear, so each interval's closest approach is exact.
+
+**What is computed.** For agent ``x`` flying one of its three speeds and a partner ``y``
+keeping its own (anyone of the same scenario, airborne or inbound), each sampling interval
+gives the instant of the closest approach of the linear relative motion inside it, which
+counts when both are airborne then (and, under the vertical rule, less than the vertical
+minimum apart); the pair's pass is the closest of these, the agent's the closest over its
+partners, capped at :data:`MISS_CAP_M`. Its time is that of the pass that sets it.
+
+**How it is made cheap** (issue 28) without changing one value of that:
+
+1. Trajectories are flown as route distances first (no trigonometry, every route walked
+   once); positions on the sphere are computed for every sample of the aircraft keeping
+   their speed, and for an agent's faster or slower trajectory only where a pair needs them.
+2. Over every chunk of the horizon (:data:`CHUNK_S`, a decision step) each aircraft gets a
+   straight *track*, from its position at the chunk's first sample to its last, flown at a
+   constant rate, and how far it strays from it at any instant (its samples, and so the
+   chords between them, measured against the track's point of the same instant); the
+   agent's other speeds stray farther by how far along its route the speed step puts it (a
+   chord is no longer than the route between its ends). Two aircraft pass no closer in a
+   chunk than their tracks do, less both strays.
+3. Pairs come chunk by chunk from a grid over the two axes of widest spread, its cells as
+   wide as the widest box around a track (its stray and half the cap around it), within a
+   pair of neighbouring cells only those whose altitudes may come within the vertical
+   minimum (sorted by altitude); a pair is measured only in chunks where both are airborne
+   and their tracks come within the cap and their strays.
+4. A chunk is skipped once its bound exceeds the closest pass found so far for that agent
+   (or within that pair): it cannot change the minimum, nor which pass sets its time.
+
+Every bound carries a metre of slack for rounding, so the pruned measurement equals the
+exhaustive one (every pair, every interval) to the bit: ``predict(..., exhaustive=True)``,
+which the tests compare. The kernels are compiled with numba (once per machine, ~15 s, then
+loaded from numba's cache next to this file or in the user's cache directory): the work is a
+few loops over a few dozen pairs on a regional day and a few thousand over Europe, too small
+and too irregular for whole-array numpy calls to pay (measured: the numpy version spent most of
+a regional day's prediction on call overhead, and most of a Europe day's on a KD-tree over
+every sample's positions).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from torchrl_atc.geodesy import EARTH_RADIUS_M
-from torchrl_atc.sim.kinematics import fly
-from torchrl_atc.sim import proximity
-from torchrl_atc.sim.proximity import VERTICAL_EPS_M, ScenarioTree, arc_m, levels_apart, norm
+from torchrl_atc.sim.kinematics import MIN_SPEED_MPS
+from torchrl_atc.sim.proximity import VERTICAL_EPS_M
+from torchrl_atc.sim.routes import TABLE_COLUMNS
 
 MISS_CAP_M = 50_000.0
 """Choice: a predicted miss of more than 50 km (five separation minima) is reported as 50 km:
 nothing to act on, and a bounded feature."""
 
-PRUNE_FROM_PAIRS = 1000
-"""From this many candidate pairs, those that cannot pass within :data:`MISS_CAP_M` are
-dropped before their closest pass is measured (:func:`_pass_bound`). Measured: over Europe
-(~10,000 pairs a step) the filter halves the day; on the ELSA day (~50) its extra calls cost
-more than the rows it saves."""
+CHUNK_S = 240.0
+"""The span of the horizon one straight track covers: a decision step (4 samples of the default
+1-min sampling). Measured on this machine at busy instants: 2-min chunks took the ELSA day's
+prediction 1.7x as long (twice the grids and pairs for little less measuring), 8-min ones the
+same as 4 within the noise (the grid's cells are wider, the tracks stray farther)."""
+
+_SLACK_M = 1.0
+"""Slack on every distance bound (m), far above the rounding of positions ~6,400 km from the
+Earth's centre (~1e-9 m)."""
+_SLACK_S = 1e-6
+"""Slack on every time bound (s)."""
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @dataclass
@@ -50,155 +95,442 @@ class Prediction:
         return cls(cap, np.full(n, horizon_s), cap.copy(), cap.copy())
 
 
-def predict(sim, horizon_steps: int, samples_per_step: int, window: int) -> tuple[Prediction, int]:
+def predict(sim, horizon_steps: int, samples_per_step: int, exhaustive: bool = False) -> Prediction:
     """The :class:`Prediction` of every current agent of ``sim`` (a
-    :class:`~torchrl_atc.sim.simulator.Simulator`), aligned with its active ids, and a
-    guess of the route window for the next call (``window``: this call's guess, see
-    :func:`~torchrl_atc.sim.kinematics.fly`).
+    :class:`~torchrl_atc.sim.simulator.Simulator`), aligned with its active ids.
 
-    One pass for all: the trajectories of everyone keeping its speed and of each agent a
-    speed step faster and slower are flown together, the pairs near each other at some
-    sample come from one tree over every sample's positions, and the closest passes of all
-    three from one evaluation over the pairs that may pass within the cap."""
+    ``exhaustive``: measure every pair of the same scenario in every interval, without the
+    bounds (the definition the pruned measurement reproduces; for the tests)."""
     cfg = sim.config
     agents = sim.active_ids
     horizon_s = horizon_steps * cfg.step_s
     if horizon_steps <= 0 or len(agents) == 0:
-        return Prediction.nothing(len(agents), horizon_s), window
+        return Prediction.nothing(len(agents), horizon_s)
     upto = int(np.searchsorted(sim._key_sorted, sim._clock_s + horizon_s, side="right"))
-    inbound = sim._order[sim._admitted:upto]
-    present = np.concatenate((agents, inbound))
-    n, n_a, substeps = len(present), len(agents), horizon_steps * samples_per_step
-
+    present = np.concatenate((agents, sim._order[sim._admitted:upto]))  # the agents, then who enters in time
     # rows [0, n): everyone keeps its speed; [n, n + n_a): each agent faster; then slower
-    # (kinematics does not depend on who else is flown)
     band, own = cfg.max_speed_offset_mps, sim.offset_mps[agents]
     ids = np.concatenate((present, agents, agents))
     offset = np.concatenate((sim.offset_mps[present], np.minimum(own + cfg.speed_step_mps, band),
                              np.maximum(own - cfg.speed_step_mps, -band)))
-    traj, window = fly(sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], offset, sim.entry_s[ids],
-                       sim._t0(ids), horizon_s, substeps, window, summary=False)
+    substeps = horizon_steps * samples_per_step
+    per_chunk = max(1, round(CHUNK_S / (horizon_s / substeps)))
+    vertical = cfg.vertical_separation_m - VERTICAL_EPS_M if cfg.vertical_rule else -1.0
+    miss, when, faster, slower = _probe(
+        sim.routes.table, sim.routes.last_point, sim.flight_of[ids], sim.seg[ids], sim.dist_m[ids], offset,
+        sim.entry_s[ids], sim._t0(ids), sim.scenario_of[present], len(agents), horizon_s, substeps, per_chunk,
+        MISS_CAP_M, vertical, exhaustive)
+    return Prediction(miss, when, faster, slower)
 
-    # how far each agent's faster and slower trajectories are from the one keeping its speed, at
-    # every sample [n_a, S+1] (m): the gap along its route, no shorter than the chord between
-    # the positions (routes are great-circle arcs with distance as arc length, extended the
-    # same way before entry and past the end). Not a speed step times the time flown: the
-    # faster one may reach a faster segment first (so6 has 15 m/s stretches before 200 m/s ones)
-    d = traj.sample_dist_m
-    gap = np.maximum(np.abs(d[n:n + n_a] - d[:n_a]), np.abs(d[n + n_a:] - d[:n_a]))
 
-    # pairs that may pass within the cap: near each other at some sample, give or take how far
-    # two aircraft fly apart in the time to the nearest sample (the fastest of all three
-    # trajectories: a bound is all this needs, and a pair farther apart passes farther than the
-    # cap) and how far a speed step usually moves the agent (a speed step times the horizon);
-    # the few agents it moves farther take part with their faster and slower trajectories too.
-    # The samples are told apart as scenarios are, so one tree finds the pairs of all of them.
-    # For the few aircraft of a regional day, the step boundaries alone and matrix products
-    # instead (a wider reach, many fewer layers).
-    tree = n_a * n * (horizon_steps + 1) > proximity.DIRECT_PAIRS_MAX
-    stride = 1 if tree else samples_per_step
-    usual = cfg.speed_step_mps * horizon_s
-    far = np.flatnonzero(gap.max(axis=1, initial=0.0) > usual)
-    rows = np.concatenate((np.arange(n_a), n + far, n + n_a + far, np.arange(n_a, n)))  # agents first
-    owner = np.concatenate((np.arange(n_a), far, far, np.arange(n_a, n)))  # the aircraft of each row
-    seg, frac = traj.sample_seg[rows, ::stride], traj.sample_frac[rows, ::stride]
-    layers = sim.routes.along(seg.ravel(), frac.ravel()).reshape(*seg.shape, 3).transpose(1, 0, 2)  # [L, rows, 3]
-    scenario = sim.scenario_of[present][owner]
-    # the searches take great-circle radii and compare chords: the arc of the chord wanted
-    reach = arc_m(MISS_CAP_M + traj.max_speed_mps * stride * horizon_s / substeps + usual) + 1.0
-    if not tree:
-        p, q = proximity.pairs_within(layers, scenario, n_a + 2 * len(far), reach)
-    else:
-        layer = np.arange(len(layers))[:, None] * sim.n_scenarios + scenario
-        p, q = ScenarioTree(layers.reshape(-1, 3), layer.ravel()).pairs(reach)
-        p, q = p % len(rows), q % len(rows)
-    p, q = owner[p], owner[q]
-    p, q = np.minimum(p, q)[p != q], np.maximum(p, q)[p != q]
-    key = np.sort(p * n + q)
-    key = np.concatenate((key[:1], key[1:][key[1:] != key[:-1]]))  # each pair i < j once, in key order
-    i, j = np.divmod(key[key < n_a * n], n)  # two inbound aircraft concern no agent
-    i, j = np.concatenate((i, j)), np.concatenate((j, i))  # both ways round: each agent against each partner
-    mine = i < n_a
-    i, j = i[mine], j[mine]
-    if cfg.vertical_rule:  # a pair apart at every sample never meets
-        alt, vertical = traj.altitude_m, cfg.vertical_separation_m
-        apart = levels_apart(alt[i], alt[j], vertical)
-        # the faster and slower trajectories have levels of their own where the agent climbs or
-        # descends: a pair is dropped only if all three are apart
-        climbs = ((alt[n:n + n_a] != alt[:n_a]) | (alt[n + n_a:] != alt[:n_a])).any(axis=1)
-        check = np.flatnonzero(apart & climbs[i])
-        apart[check] = (levels_apart(alt[n + i[check]], alt[j[check]], vertical)
-                        & levels_apart(alt[n + n_a + i[check]], alt[j[check]], vertical))
-        i, j = i[~apart], j[~apart]
-    if len(i) == 0:
-        return Prediction.nothing(n_a, horizon_s), window
+# ------------------------------------------------------------------------ kernels
+# Each reproduces the floating-point operations of the numpy code it replaces (kinematics.fly,
+# Routes.along, the numpy measurement of a pass), in their order, so that every number comes
+# out as that code computed it.
 
-    # each agent's row in the three trajectories against its partner keeping its speed
+_CUM, _NEXT_CUM, _LEN, _SPEED, _SAFE_LEN, _HAS_LEN, _ALT, _NEXT_ALT, _ENDS, _ANGLE, _SIN = (
+    TABLE_COLUMNS.index(name) for name in ("cum_dist_m", "next_cum_dist_m", "seg_len_m", "seg_speed_mps",
+                                            "safe_len_m", "has_len", "altitude_m", "next_altitude_m", "start_x",
+                                            "seg_angle", "sin_angle"))
+
+
+@numba.njit(**_JIT)
+def _probe(table, last_point, flight, seg0, dist0, offset, entry, t0, scenario, n_a, horizon_s, substeps, per_chunk,
+           cap, vertical, exhaustive):
+    """The four arrays of a :class:`Prediction` from the routes (:attr:`Routes.table`, the
+    last point of each flight) and the rows of :func:`predict` (keeping speed for the n
+    present aircraft, then each of the n_a agents faster, then slower); ``vertical`` the
+    vertical minimum less its rounding slack, negative for the horizontal rule alone."""
+    flown = _walk(table, last_point, flight, seg0, dist0, offset, entry, t0, horizon_s, substeps)
+    pos = np.empty((len(flight), substeps + 1, 3))  # unit vectors, computed where needed (placed)
+    placed = np.zeros((len(flight), substeps + 1), dtype=np.bool_)
+    tracks = _tracks(table, flown, len(scenario), n_a, per_chunk, pos, placed)
+    near = _screen(flown, tracks, t0, scenario, n_a, horizon_s / substeps, per_chunk, cap, vertical, exhaustive)
+    return _measure(table, flown, tracks, near, pos, placed, offset, t0, n_a, horizon_s, per_chunk, cap, vertical,
+                    exhaustive)
+
+
+@numba.njit(**_JIT)
+def _dot3(x0, x1, x2, y0, y1, y2):
+    """A 3-vector dot product summed as numpy's ``einsum`` sums one (the first and third
+    products, then the second: two SIMD lanes and a tail), so that a kernel's numbers are
+    those of the numpy code it replaces to the bit. It matters beyond the last bit: two
+    aircraft in trail at one speed keep one distance, and which of the tied instants is the
+    closest pass is decided by that bit."""
+    return (x0 * y0 + x2 * y2) + x1 * y1
+
+
+@numba.njit(**_JIT)
+def _chunk(c, per_chunk, substeps):
+    """The first and last sample of chunk ``c``."""
+    return c * per_chunk, min((c + 1) * per_chunk, substeps)
+
+
+@numba.njit(**_JIT)
+def _walk(table, last_point, flight, seg0, dist0, offset, entry, t0, horizon_s, substeps):
+    """Every row flown over the horizon: route distance, segment, fraction along it (unclipped)
+    and altitude at every sample [R, S+1], and the part of the horizon it is airborne
+    (start, end [R]): :func:`kinematics.fly` without its window (each route is walked as far as
+    the samples need)."""
+    n_rows = len(flight)
+    dist, frac, alt = np.empty((n_rows, substeps + 1)), np.empty((n_rows, substeps + 1)), np.empty((n_rows, substeps + 1))
+    seg = np.empty((n_rows, substeps + 1), dtype=np.int64)
+    start, end = np.empty(n_rows), np.empty(n_rows)
+    h = horizon_s / substeps
+    for r in range(n_rows):
+        s0, d0, off = seg0[r], dist0[r], offset[r]
+        begin = max(entry[r], t0[r])
+        t1 = t0[r] + horizon_s
+        n_valid = last_point[flight[r]] - s0  # segments from s0 to the route's last one
+        w, v = 0, max(table[s0, _SPEED] + off, MIN_SPEED_MPS)
+        before, reach = 0.0, (table[s0, _NEXT_CUM] - d0) / v  # time to the start and the end of segment s0 + w
+        for k in range(substeps + 1):
+            el = (t0[r] + h * k) - begin
+            while w < n_valid - 1 and reach <= el:
+                w += 1
+                before = reach
+                v = max(table[s0 + w, _SPEED] + off, MIN_SPEED_MPS)
+                reach = before + table[s0 + w, _LEN] / v
+            sj = s0 + w
+            if reach <= el:  # past the route's end: extrapolated along its last segment
+                d = table[sj, _NEXT_CUM] + v * (el - reach)
+            elif w > 0:
+                d = table[sj, _CUM] + v * (el - before)
+            else:
+                d = d0 + v * (el - before)
+            f = (d - table[sj, _CUM]) / table[sj, _SAFE_LEN] if table[sj, _HAS_LEN] > 0.0 else 0.0
+            fc = min(max(f, 0.0), 1.0)
+            dist[r, k], seg[r, k], frac[r, k] = d, sj, f
+            alt[r, k] = table[sj, _ALT] + fc * (table[sj, _NEXT_ALT] - table[sj, _ALT])
+        while w < n_valid - 1 and begin + reach <= t1 + 1e-6:  # does it leave within the horizon?
+            w += 1
+            reach = reach + table[s0 + w, _LEN] / max(table[s0 + w, _SPEED] + off, MIN_SPEED_MPS)
+        start[r] = begin
+        end[r] = min(begin + reach, t1) if w == n_valid - 1 else t1
+    return dist, seg, frac, alt, start, end
+
+
+@numba.njit(**_JIT)
+def _place(table, seg, frac, r, k0, k1, pos, placed):
+    """The unit vectors of row ``r`` at samples ``k0..k1`` into ``pos`` [R, S+1, 3], where not
+    ``placed`` yet: what :meth:`Routes.along` computes (a fraction along the segment's great
+    circle)."""
+    for k in range(k0, k1 + 1):
+        if placed[r, k]:
+            continue
+        sj, f = seg[r, k], frac[r, k]
+        rest = 1.0 - f
+        if table[sj, _ANGLE] < 1e-12:  # a zero-length segment
+            wa, wb = rest, f
+        else:
+            om, s = table[sj, _ANGLE], table[sj, _SIN]
+            wa, wb = math.sin(rest * om) / s, math.sin(f * om) / s
+        ux = wa * table[sj, _ENDS] + wb * table[sj, _ENDS + 3]
+        uy = wa * table[sj, _ENDS + 1] + wb * table[sj, _ENDS + 4]
+        uz = wa * table[sj, _ENDS + 2] + wb * table[sj, _ENDS + 5]
+        nrm = math.sqrt(_dot3(ux, uy, uz, ux, uy, uz))
+        pos[r, k, 0], pos[r, k, 1], pos[r, k, 2] = ux / nrm, uy / nrm, uz / nrm
+        placed[r, k] = True
+
+
+@numba.njit(**_JIT)
+def _tracks(table, flown, n, n_a, per_chunk, pos, placed):
+    """Per chunk of the horizon, each present aircraft's straight track keeping its speed: from
+    its position at the chunk's first sample to the one at its last, flown at a constant rate
+    (``head``, ``tail`` [n, C, 3], m, ECEF); how far each row strays from its track at any
+    instant (m) [R, C]; and each row's lowest and highest altitude (m) [R, C].
+
+    The stray of a keep row is the farthest any of its samples lies from the track's point of
+    the same instant (the chords between samples lie no farther: both are linear in between);
+    its positions at every sample are placed. An agent's faster or slower row strays as far as
+    its keep row plus how far along its route the other speed puts it at any sample (a chord
+    is no longer than the route between its ends)."""
+    dist, seg, frac, alt = flown[:4]
+    n_rows, substeps = dist.shape[0], dist.shape[1] - 1
+    n_c = (substeps + per_chunk - 1) // per_chunk
+    head, tail = np.empty((n, n_c, 3)), np.empty((n, n_c, 3))
+    stray, alt_lo, alt_hi = np.empty((n_rows, n_c)), np.empty((n_rows, n_c)), np.empty((n_rows, n_c))
+    for r in range(n_rows):  # a row at a time: its route's segments stay in the cache
+        if r < n:
+            _place(table, seg, frac, r, 0, substeps, pos, placed)
+        for c in range(n_c):
+            k0, k1 = _chunk(c, per_chunk, substeps)
+            lo, hi = np.inf, -np.inf
+            for k in range(k0, k1 + 1):
+                lo, hi = min(lo, alt[r, k]), max(hi, alt[r, k])
+            alt_lo[r, c], alt_hi[r, c] = lo, hi
+            if r < n:
+                for a in range(3):
+                    head[r, c, a], tail[r, c, a] = pos[r, k0, a] * EARTH_RADIUS_M, pos[r, k1, a] * EARTH_RADIUS_M
+                far = 0.0
+                for k in range(k0 + 1, k1):
+                    w = (k - k0) / (k1 - k0)
+                    far = max(far, math.sqrt(
+                        (pos[r, k, 0] * EARTH_RADIUS_M - (head[r, c, 0] + (tail[r, c, 0] - head[r, c, 0]) * w)) ** 2
+                        + (pos[r, k, 1] * EARTH_RADIUS_M - (head[r, c, 1] + (tail[r, c, 1] - head[r, c, 1]) * w)) ** 2
+                        + (pos[r, k, 2] * EARTH_RADIUS_M - (head[r, c, 2] + (tail[r, c, 2] - head[r, c, 2]) * w)) ** 2))
+                stray[r, c] = far + _SLACK_M
+            else:
+                x = (r - n) % n_a
+                drift = 0.0
+                for k in range(k0, k1 + 1):
+                    drift = max(drift, abs(dist[r, k] - dist[x, k]))
+                stray[r, c] = stray[x, c] + drift + _SLACK_M
+    return head, tail, stray, alt_lo, alt_hi
+
+
+@numba.njit(**_JIT)
+def _track_gap(head, tail, p, q, c):
+    """How close the straight tracks of ``p`` and ``q`` come in chunk ``c`` (m): the closest
+    approach of their linear relative motion."""
+    r0x, r0y, r0z = head[q, c, 0] - head[p, c, 0], head[q, c, 1] - head[p, c, 1], head[q, c, 2] - head[p, c, 2]
+    dx = (tail[q, c, 0] - head[q, c, 0]) - (tail[p, c, 0] - head[p, c, 0])
+    dy = (tail[q, c, 1] - head[q, c, 1]) - (tail[p, c, 1] - head[p, c, 1])
+    dz = (tail[q, c, 2] - head[q, c, 2]) - (tail[p, c, 2] - head[p, c, 2])
+    tau = min(max(-(r0x * dx + r0y * dy + r0z * dz) / max(dx * dx + dy * dy + dz * dz, 1e-9), 0.0), 1.0)
+    return math.sqrt((r0x + dx * tau) ** 2 + (r0y + dy * tau) ** 2 + (r0z + dz * tau) ** 2)
+
+
+@numba.njit(**_JIT)
+def _screen(flown, tracks, t0, scenario, n_a, sample_s, per_chunk, cap, vertical, exhaustive):
+    """Who each agent may pass within the cap of, and when: per agent x (in CSR form, its
+    entries ``first[x]:first[x + 1]``), its partners ``partner`` and the chunks ``chunk`` in
+    which they may, with how close their straight tracks come there (``gap``, m); ordered as
+    the exhaustive measurement meets them (partners after x first, ascending, then those
+    before it; each partner's chunks in time order).
+
+    A pair may pass within the cap in a chunk where both are airborne, their altitudes are not
+    a vertical minimum apart throughout, and their tracks come within the cap and their
+    strays. What is checked holds for an aircraft at any of its speeds: its widest stray, its
+    latest exit, the altitudes any of them flies. The pairs to check come chunk by chunk from a
+    grid over the two axes of widest spread, its cells as wide as the widest box around a
+    track (its stray and half the cap around it): boxes that overlap lie in the same or
+    neighbouring cells. ``exhaustive``: every pair of the same scenario, every chunk."""
+    start, end = flown[4], flown[5]
+    head, tail, stray, alt_lo, alt_hi = tracks
+    n, n_c, n_rows = head.shape[0], head.shape[1], stray.shape[0]
+    substeps = flown[0].shape[1] - 1
+    reach, last, low, high = stray[:n].copy(), end[:n].copy(), alt_lo[:n].copy(), alt_hi[:n].copy()
+    for r in range(n, n_rows):
+        x = (r - n) % n_a
+        last[x] = max(last[x], end[r])
+        for c in range(n_c):
+            reach[x, c] = max(reach[x, c], stray[r, c])
+            low[x, c], high[x, c] = min(low[x, c], alt_lo[r, c]), max(high[x, c], alt_hi[r, c])
+    centre, half = np.empty((n, n_c, 3)), np.empty((n, n_c))  # of each track's box
+    for p in range(n):
+        for c in range(n_c):
+            for a in range(3):
+                centre[p, c, a] = 0.5 * (head[p, c, a] + tail[p, c, a])
+            half[p, c] = 0.5 * math.sqrt((tail[p, c, 0] - head[p, c, 0]) ** 2 + (tail[p, c, 1] - head[p, c, 1]) ** 2
+                                         + (tail[p, c, 2] - head[p, c, 2]) ** 2) + reach[p, c] + 0.5 * cap + _SLACK_M
+
+    room = max(64, 16 * n)
+    ex, ey, ec, eg = np.empty(room, np.int64), np.empty(room, np.int64), np.empty(room, np.int64), np.empty(room)
+    m = 0  # entries (agent, partner, chunk, gap) so far
+    lo3, hi3 = np.full(3, np.inf), np.full(3, -np.inf)
+    for p in range(n):
+        for c in range(n_c):
+            for a in range(3):
+                lo3[a], hi3[a] = min(lo3[a], centre[p, c, a]), max(hi3[a], centre[p, c, a])
+    narrow = int(np.argmin(hi3 - lo3))  # the grid spans the other two axes
+    a1, a2 = (1, 2) if narrow == 0 else ((0, 2) if narrow == 1 else (0, 1))
+    order = np.arange(n)  # by cell: sorted in the first chunk, then kept nearly sorted from chunk to chunk
+    key, up = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.bool_)
+    apart = vertical + _SLACK_M if vertical >= 0.0 and not exhaustive else np.inf  # altitudes this far apart never meet
+    for c in range(n_c):
+        k0, k1 = _chunk(c, per_chunk, substeps)
+        t_begin, t_end = sample_s * k0 - _SLACK_S, sample_s * k1 + _SLACK_S
+        width, base1, base2, top1, top2 = 1.0, np.inf, np.inf, -np.inf, -np.inf
+        for p in range(n):
+            up[p] = exhaustive or (start[p] - t0[p] <= t_end and last[p] - t0[p] >= t_begin)  # airborne now
+            width = max(width, 2.0 * half[p, c])
+            base1, top1 = min(base1, centre[p, c, a1]), max(top1, centre[p, c, a1])
+            base2, top2 = min(base2, centre[p, c, a2]), max(top2, centre[p, c, a2])
+        if exhaustive:
+            width = 2.0 * max(top1 - base1, top2 - base2) + 1.0  # one cell: every pair
+        stride2 = int((top2 - base2) / width) + 3
+        stride1 = (int((top1 - base1) / width) + 3) * stride2
+        for p in range(n):  # cells numbered from 1, so that every neighbour has a number
+            key[p] = (scenario[p] * stride1 + (int((centre[p, c, a1] - base1) / width) + 1) * stride2
+                      + int((centre[p, c, a2] - base2) / width) + 1)
+        _shell_sort(order, key, low[:, c])  # by cell, then lowest altitude
+        # a cell's aircraft against each other and against the next four cells' (those of
+        # higher numbers: every neighbouring pair of cells once), found by pointers that only
+        # move forward, as the cells do; within a pair of cells, only those whose altitudes
+        # may come within the vertical minimum, by windows over the lowest altitudes
+        ahead = (1, stride2 - 1, stride2, stride2 + 1)
+        at = np.zeros(4, dtype=np.int64)
+        u0 = 0
+        while u0 < n:
+            cell = key[order[u0]]
+            u1 = u0
+            while u1 < n and key[order[u1]] == cell:
+                u1 += 1
+            for side in range(5):
+                if side == 0:
+                    v0, v1 = u0, u1
+                else:
+                    target = cell + ahead[side - 1]
+                    while at[side - 1] < n and key[order[at[side - 1]]] < target:
+                        at[side - 1] += 1
+                    v0 = v1 = at[side - 1]
+                    while v1 < n and key[order[v1]] == target:
+                        v1 += 1
+                span = 0.0  # the widest altitude range in the other cell
+                for v in range(v0, v1):
+                    span = max(span, high[order[v], c] - low[order[v], c])
+                j = v0
+                for u in range(u0, u1):
+                    p = order[u]
+                    if not up[p]:
+                        continue
+                    if side == 0:
+                        j = u + 1
+                    else:  # those whose highest altitude is a vertical minimum below p's lowest
+                        while j < v1 and low[order[j], c] <= low[p, c] - apart - span:
+                            j += 1
+                    for v in range(j, v1):
+                        q = order[v]
+                        if low[q, c] - high[p, c] >= apart:
+                            break  # this one and those after it are a vertical minimum above p
+                        if not up[q] or (p >= n_a and q >= n_a) or low[p, c] - high[q, c] >= apart:
+                            continue
+                        g = _track_gap(head, tail, p, q, c)
+                        if not exhaustive and g - reach[p, c] - reach[q, c] - _SLACK_M > cap:
+                            continue
+                        if m + 2 > len(ex):
+                            ex, ey, ec, eg = _grown(ex), _grown(ey), _grown(ec), _grown(eg)
+                        for agent, other in ((p, q), (q, p)):
+                            if agent < n_a:
+                                ex[m], ey[m], ec[m], eg[m] = agent, other, c, g
+                                m += 1
+            u0 = u1
+    return _by_agent(ex[:m], ey[:m], ec[:m], eg[:m], n_a, n, n_c)
+
+
+@numba.njit(**_JIT)
+def _by_agent(agent, other, chunk, gap, n_a, n, n_c):
+    """(first, partner, chunk, gap) of the entries (agent, partner, chunk, gap): grouped by agent
+    (agent x's are ``first[x]:first[x + 1]``), each agent's ordered by partner (those after it
+    first, then those before) and chunk, as the exhaustive measurement meets them."""
+    m = len(agent)
+    first = np.zeros(n_a + 1, dtype=np.int64)
+    for e in range(m):
+        first[agent[e] + 1] += 1
+    first = np.cumsum(first)
+    partner, chunk_of, gap_of, rank = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m), np.empty(m, np.int64)
+    fill = first[:-1].copy()
+    for e in range(m):
+        x = agent[e]
+        f = fill[x]
+        partner[f], chunk_of[f], gap_of[f] = other[e], chunk[e], gap[e]
+        rank[f] = (other[e] + (0 if other[e] > x else n)) * n_c + chunk[e]
+        fill[x] += 1
+    for x in range(n_a):  # few entries each: an insertion sort
+        for u in range(first[x] + 1, first[x + 1]):
+            r, p, c, g = rank[u], partner[u], chunk_of[u], gap_of[u]
+            v = u - 1
+            while v >= first[x] and rank[v] > r:
+                rank[v + 1], partner[v + 1], chunk_of[v + 1], gap_of[v + 1] = rank[v], partner[v], chunk_of[v], gap_of[v]
+                v -= 1
+            rank[v + 1], partner[v + 1], chunk_of[v + 1], gap_of[v + 1] = r, p, c, g
+    return first, partner, chunk_of, gap_of
+
+
+@numba.njit(**_JIT)
+def _grown(a):
+    """``a`` with twice the room (its first half kept)."""
+    out = np.empty(2 * len(a), dtype=a.dtype)
+    out[:len(a)] = a
+    return out
+
+
+@numba.njit(**_JIT)
+def _shell_sort(order, key, then):
+    """Sort ``order`` in place by ``key[order]``, then ``then[order]``: a Shell sort (gaps
+    ``(3^k - 1) / 2``), close to linear when it is nearly sorted already (the order of the
+    chunk before). Written out because numba compiles its own sorts for seconds."""
+    gap = 1
+    while gap < len(order) // 3:
+        gap = 3 * gap + 1
+    while gap > 0:
+        for u in range(gap, len(order)):
+            p = order[u]
+            v = u - gap
+            while v >= 0 and (key[order[v]] > key[p] or (key[order[v]] == key[p] and then[order[v]] > then[p])):
+                order[v + gap] = order[v]
+                v -= gap
+            order[v + gap] = p
+        gap //= 3
+
+
+@numba.njit(**_JIT)
+def _measure(table, flown, tracks, near, pos, placed, offset, t0, n_a, horizon_s, per_chunk, cap, vertical,
+             exhaustive):
+    """Each agent's closest passes at its three speeds (and when, keeping speed) over what
+    :func:`_screen` found: interval by interval in the chunks a partner may pass in, skipping a
+    chunk whose bound exceeds the closest pass found so far."""
+    dist, seg, frac, alt, start, end = flown
+    stray, alt_lo, alt_hi = tracks[2:]
+    first, partner, chunk, gap = near
+    n = tracks[0].shape[0]
+    substeps = dist.shape[1] - 1
     sample_s = horizon_s / substeps
-    need = np.zeros(len(traj), dtype=bool)  # every sample's position, of the rows some pair needs only
-    need[i], need[n + i], need[n + n_a + i], need[j] = True, True, True, True
-    units = traj.sample_units(np.flatnonzero(need))  # [R, S+1, 3]
-    slot = np.cumsum(need) - 1  # each needed row's place in units
-    def relative(own, other):  # [M, S+1, 3] other's positions less own's (m)
-        return (units[slot[other]] - units[slot[own]]) * EARTH_RADIUS_M
-
-    r = relative(i, j)  # keeping speed
-    prune = len(i) >= PRUNE_FROM_PAIRS
-    if prune:  # first the pairs whose passes keeping speed no speed step brings within the cap
-        bound = _pass_bound(r)
-        # in an interval, the faster or slower trajectory is no farther from the one keeping
-        # speed than at either end (both are linear between samples); a metre for rounding
-        drift = np.maximum(gap[:, :-1], gap[:, 1:]) + 1.0  # [n_a, S]
-        maybe = (bound - drift[i] < MISS_CAP_M + 1.0).any(axis=1)
-        i, j, r, bound = i[maybe], j[maybe], r[maybe], bound[maybe]
-    m = len(i)
-    a, b = np.concatenate((i, n + i, n + n_a + i)), np.concatenate((j, j, j))
-    r = np.concatenate((r, relative(n + i, j), relative(n + n_a + i, j)))  # [3m, S+1, 3]
-    t = traj.t0_s[b, None] + sample_s * np.arange(substeps + 1)  # [3m, S+1]
-    # measured only where they may pass within the cap: the others are capped alike
-    near = slice(None)
-    if prune:
-        near = (np.concatenate((bound, _pass_bound(r[m:]))) < MISS_CAP_M + 1.0).any(axis=1)
-    miss, when = np.full(3 * m, np.inf), np.full(3 * m, np.inf)
-    miss[near], when[near] = _closest(r[near], traj.altitude_m[a[near]], (traj.start_s[a[near]], traj.end_s[a[near]]),
-                                      traj.altitude_m[b[near]], (traj.start_s[b[near]], traj.end_s[b[near]]), t[near],
-                                      cfg.vertical_separation_m if cfg.vertical_rule else None)
-    best = np.full(3 * n_a, MISS_CAP_M)
-    np.minimum.at(best, np.repeat(np.arange(3) * n_a, m) + np.concatenate((i, i, i)), np.minimum(miss, MISS_CAP_M))
-    best = best.reshape(3, n_a)
-    at = np.full(n_a, horizon_s)
-    hit = (miss[:m] <= best[0, i]) & (miss[:m] < MISS_CAP_M)  # the pair that sets each agent's closest pass
-    at[i[hit]] = (when[:m] - t[:m, 0])[hit]
-    return Prediction(best[0], at, best[1], best[2]), window
-
-
-def _pass_bound(r):
-    """[M, S] a lower bound of how close pairs pass in each sampling interval, from their
-    relative positions ``r`` [M, S+1, 3] (m, linear between samples): a point of a chord is
-    no farther from either end than half its length, so no pass is closer than the nearer
-    end less half the chord.
-
-    A filter, cheaper than the measurement: over Europe four out of five candidate pairs
-    never come within the cap of one another (measured: 2.0 of 11.6 million pair
-    trajectories a day)."""
-    d = norm(r)
-    return np.minimum(d[:, :-1], d[:, 1:]) - 0.5 * norm(r[:, 1:] - r[:, :-1])
+    out = np.empty((4, n_a))
+    for x in range(n_a):
+        for variant in range(3):
+            row = x if variant == 0 else n + (variant - 1) * n_a + x
+            slot = (0, 2, 3)[variant]  # miss, (when,) faster, slower
+            if variant and offset[row] == offset[x]:  # at the edge of its band: the same trajectory
+                out[slot, x] = out[0, x]
+                continue
+            best, when = cap, horizon_s
+            e = first[x]
+            while e < first[x + 1]:  # a partner at a time
+                y = partner[e]
+                pair_min, pair_at = np.inf, np.inf
+                while e < first[x + 1] and partner[e] == y:
+                    c = chunk[e]
+                    k0, k1 = _chunk(c, per_chunk, substeps)
+                    if exhaustive or not (
+                            t0[y] + sample_s * k1 + _SLACK_S < max(start[row], start[y])  # not both airborne
+                            or t0[y] + sample_s * k0 - _SLACK_S > min(end[row], end[y])
+                            or (vertical >= 0.0 and (alt_lo[y, c] - alt_hi[row, c] >= vertical + _SLACK_M
+                                                     or alt_lo[row, c] - alt_hi[y, c] >= vertical + _SLACK_M))
+                            or gap[e] - stray[row, c] - stray[y, c] - _SLACK_M > min(pair_min, best)):
+                        _place(table, seg, frac, row, k0, k1, pos, placed)
+                        _place(table, seg, frac, y, k0, k1, pos, placed)
+                        for s in range(k0, k1):
+                            d, at = _interval_pass(pos, alt, row, y, s, t0[y], sample_s, vertical)
+                            if d < pair_min and at >= max(start[row], start[y]) and at <= min(end[row], end[y]):
+                                pair_min, pair_at = d, at
+                    e += 1
+                if pair_min < cap and pair_min <= best:
+                    best, when = pair_min, pair_at - t0[y]
+            out[slot, x] = best
+            if variant == 0:
+                out[1, x] = when
+    return out[0], out[1], out[2], out[3]
 
 
-def _closest(r, alt_a, window_a, alt_b, window_b, t, vertical_m):
-    """[M] the smallest horizontal distance of pairs over their sampled trajectories (``r``
-    [M, S+1, 3]: b's position less a's, m), at instants when both are airborne (and closer
-    than ``vertical_m`` vertically, if given), and [M] when it happens (inf where never)."""
-    r0 = r[:, :-1]
-    dr = r[:, 1:] - r0
-    tau = np.clip(-np.einsum("msk,msk->ms", r0, dr) / np.maximum(np.einsum("msk,msk->ms", dr, dr), 1e-9), 0.0, 1.0)
-    dist = norm(r0 + dr * tau[..., None])
-    at = t[:, :-1] + tau * (t[:, 1:] - t[:, :-1])
-    ok = (at >= np.maximum(window_a[0], window_b[0])[:, None]) & (at <= np.minimum(window_a[1], window_b[1])[:, None])
-    if vertical_m is not None:
-        dh = (alt_b[:, :-1] + tau * (alt_b[:, 1:] - alt_b[:, :-1])) - (alt_a[:, :-1] + tau * (alt_a[:, 1:] - alt_a[:, :-1]))
-        ok &= np.abs(dh) < vertical_m - VERTICAL_EPS_M
-    dist = np.where(ok, dist, np.inf)
-    k = dist.argmin(axis=1)
-    rows = np.arange(len(dist))
-    return dist[rows, k], np.where(np.isfinite(dist[rows, k]), at[rows, k], np.inf)
+@numba.njit(**_JIT)
+def _interval_pass(pos, alt, a, b, s, t0, sample_s, vertical):
+    """The closest approach of rows ``a`` and ``b`` in sampling interval ``s`` (m) and its
+    instant (s), inf where the vertical rule separates them then: the numpy measurement's
+    operations (relative positions in metres, linear between samples)."""
+    r0x = (pos[b, s, 0] - pos[a, s, 0]) * EARTH_RADIUS_M
+    r0y = (pos[b, s, 1] - pos[a, s, 1]) * EARTH_RADIUS_M
+    r0z = (pos[b, s, 2] - pos[a, s, 2]) * EARTH_RADIUS_M
+    dx = (pos[b, s + 1, 0] - pos[a, s + 1, 0]) * EARTH_RADIUS_M - r0x
+    dy = (pos[b, s + 1, 1] - pos[a, s + 1, 1]) * EARTH_RADIUS_M - r0y
+    dz = (pos[b, s + 1, 2] - pos[a, s + 1, 2]) * EARTH_RADIUS_M - r0z
+    tau = -_dot3(r0x, r0y, r0z, dx, dy, dz) / max(_dot3(dx, dy, dz, dx, dy, dz), 1e-9)
+    tau = min(max(tau, 0.0), 1.0)
+    if vertical >= 0.0:
+        dh = (alt[b, s] + tau * (alt[b, s + 1] - alt[b, s])) - (alt[a, s] + tau * (alt[a, s + 1] - alt[a, s]))
+        if not abs(dh) < vertical:
+            return np.inf, np.inf
+    px, py, pz = r0x + dx * tau, r0y + dy * tau, r0z + dz * tau
+    ts = t0 + sample_s * s
+    return math.sqrt(px * px + py * py + pz * pz), ts + tau * ((t0 + sample_s * (s + 1)) - ts)

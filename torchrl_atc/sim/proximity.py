@@ -84,31 +84,6 @@ class ScenarioTree:
         return np.where(missing, -1, idx).astype(np.int64), np.where(missing, np.inf, arc_m(dist))
 
 
-DIRECT_PAIRS_MAX = 1 << 18
-"""Up to this many (layer, first aircraft, aircraft) products, the prediction's candidate
-pairs come from :func:`pairs_within` instead of a tree (measured on this machine: 2-4x
-cheaper up to ~50,000 products, the few dozen aircraft of a regional day; even at ~300,000;
-the tree wins beyond, and for a single layer at all but the smallest sizes, so the conflict
-test keeps its tree)."""
-
-
-def pairs_within(unit: np.ndarray, scenario: np.ndarray, n_first: int, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs (i, j), i < j, i < ``n_first``, of the same scenario closer than ``radius_m``
-    along the surface in some layer of ``unit`` [L, N, 3] (the positions of N aircraft at L
-    instants), and maybe a few up to a metre farther: a superset of what a
-    :class:`ScenarioTree` of each layer finds, in ascending i·N + j order. For candidate
-    pairs, whose status a pair a metre farther than the bound does not change.
-
-    From cosines, one matrix product per layer: a chord c between unit vectors is
-    ``cos = 1 - c²/(2R²)``; the metre of slack is ~3e-9 in cosine, far above its rounding."""
-    n = unit.shape[1]
-    cos = np.matmul(unit[:, :n_first], unit.transpose(0, 2, 1)).max(axis=0)  # [n_first, N], closest layer
-    near = cos >= 1.0 - (chord_m(radius_m) + 1.0) ** 2 / (2.0 * EARTH_RADIUS_M**2)
-    near &= (scenario[:n_first, None] == scenario[None, :]) & (np.arange(n)[None, :] > np.arange(n_first)[:, None])
-    i, j = np.nonzero(near)  # row by row
-    return i.astype(np.int64), j.astype(np.int64)
-
-
 def separation_lost(
     unit_a: np.ndarray,
     alt_a: np.ndarray,

@@ -18,6 +18,13 @@ from torchrl_atc.data.flightplan import FlightPlans
 from torchrl_atc.geodesy import EARTH_RADIUS_M, central_angle, to_unit_vectors
 
 _DIST_STRIDE = 1e8  # m, longer than any route
+TABLE_COLUMNS = ("cum_dist_m", "next_cum_dist_m", "seg_len_m", "seg_speed_mps", "safe_len_m", "has_len",
+                 "altitude_m", "next_altitude_m", "start_x", "start_y", "start_z", "end_x", "end_y", "end_z",
+                 "seg_angle", "sin_angle")
+"""The columns of :attr:`Routes.table`: what walking a route needs (the first eight, one cache
+line), then what a position on a segment's great circle needs (its end points as unit vectors,
+its angle, and the sine that :meth:`Routes.along` divides by; an angle under 1e-12 marks a
+zero-length segment)."""
 _TIME_STRIDE = 1e7  # s, longer than any day
 
 
@@ -90,6 +97,12 @@ class Routes:
         self._ends = np.concatenate((self.unit, after(self.unit)), axis=1)  # [P, 6] segment p's two end points
         self._has_len = self.seg_len_m > 0
         self._safe_len = np.where(self._has_len, self.seg_len_m, 1.0)
+        self.table = np.ascontiguousarray(np.column_stack([
+            self.cum_dist_m, self.next_cum_dist_m, self.seg_len_m, self.seg_speed_mps, self._safe_len,
+            self._has_len.astype(np.float64), self.altitude_m, self.next_altitude_m,
+            self._ends, self.seg_angle, self._sin_angle]))
+        """[P, 16] every segment's numbers in one row (:data:`TABLE_COLUMNS`), for compiled code
+        that walks many routes at once: two cache lines a segment instead of one per array."""
 
     @property
     def n_flights(self) -> int:

@@ -96,8 +96,7 @@ class Simulator:
         self.routes = Routes(plans)
         self.n_flights = plans.n_flights
         self._window = 4
-        self._prediction_window = 4 * self.config.prediction_steps
-        """Guesses of how many route segments a step and a prediction span (see :func:`fly`)."""
+        """A guess of how many route segments a step spans (see :func:`fly`)."""
         self.observing = True
         """False: steps return the agents' ids but no observation features (faster: what what-if
         rollouts on a :meth:`fork` need, which only count rewards)."""
@@ -165,7 +164,7 @@ class Simulator:
         ids = (rows[:, None] * n_f + np.arange(n_f)).ravel()
         new = object.__new__(Simulator)
         new.config, new.routes, new.n_flights = self.config, self.routes, n_f
-        new._window, new._prediction_window = self._window, self._prediction_window
+        new._window = self._window
         new.observing = False
         new.n_scenarios = n_b
         new.flight_of = np.tile(np.arange(n_f), n_b)
@@ -448,8 +447,7 @@ class Simulator:
         if not self.observing:
             return Observation.empty(ids, sc, flight), within
         kin = self._kinematic(ids, unit, alt)
-        prediction, self._prediction_window = predict(self, cfg.prediction_steps, cfg.prediction_samples_per_step,
-                                                      self._prediction_window)
+        prediction = predict(self, cfg.prediction_steps, cfg.prediction_samples_per_step)
         obs = observe(
             ids,
             sc,
