@@ -170,3 +170,17 @@ def test_bench_env_flies_the_same_days_alone_inproc_and_over_nng(synthetic_day, 
     for ratio in ("ratio", "inproc_over_raw", "nng_over_raw"):  # one round: its own ratio, its range that one
         assert figures[ratio] > 0 and figures[f"{ratio}_range"] == [figures[ratio]] * 2
     assert figures["ratio"] == pytest.approx(figures["nng_steps_per_s"] / figures["inproc_steps_per_s"])
+
+
+def test_bench_sim_times_the_probe_on_and_off_and_a_batch_against_its_first_day(synthetic_day, capsys):
+    # the figures issue 28's targets are read from: the day with the conflict probe and without,
+    # the probe's share, and a batch's aircraft-steps/s over those of its first day alone
+    import json
+
+    assert main(["bench", "sim", "--source", synthetic_day, "--batch", "2", "--repeat", "1", "--json"]) == 0
+    f = json.loads(capsys.readouterr().out)
+    assert f["aircraft_steps_per_s"] * f["day_seconds"] == pytest.approx(f["aircraft_steps"])
+    assert f["with_over_without_prediction"] == pytest.approx(f["day_seconds"] / f["day_seconds_without_prediction"])
+    assert f["prediction_share"] == pytest.approx(1 - f["day_seconds_without_prediction"] / f["day_seconds"])
+    assert f["speedup_vs_batch1"] == pytest.approx(f["aircraft_steps_per_s"] / f["batch1_aircraft_steps_per_s"])
+    assert f["speedup_vs_batch1_without_prediction"] > 0 and f["batch1_with_over_without_prediction"] > 0

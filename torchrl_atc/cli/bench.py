@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -22,13 +23,15 @@ from torchrl_atc.sim.rollout import rollout
 def register(groups) -> None:
     parser = groups.add_parser("bench", help="measure speed (JSON figures)")
     cmds = parser.add_subparsers(dest="command", required=True)
-    p = cmds.add_parser("sim", help="a whole day in-process with the baseline, observations and rewards included")
+    p = cmds.add_parser("sim", help="a whole day in-process with the baseline, observations and rewards included, "
+                                    "with the conflict probe and without")
     add_source(p, default="elsa")
     add_sim_options(p)
     p.add_argument("--batch", type=int, default=1,
                    help="scenarios stepped at once (test split; 1 = the real day; default: %(default)s)")
     p.add_argument("--repeat", type=int, default=3,
-                   help="timed runs after one warm-up; the median is reported (default: %(default)s)")
+                   help="timed rounds after one warm-up, each a day with the probe and one without (and the "
+                        "first day alone with --batch); medians are reported (default: %(default)s)")
     add_json(p)
     p.set_defaults(func=_sim)
 
@@ -67,39 +70,59 @@ def register(groups) -> None:
     p.set_defaults(func=_kbsf)
 
 
-def _time_day(sim: Simulator, shifts: np.ndarray, repeat: int):
-    rollout(sim, shifts)  # warm-up: first-touch allocations, lazy imports
-    runs = [rollout(sim, shifts) for _ in range(repeat)]
-    seconds = [r.seconds for r in runs]
-    return runs[0], statistics.median(seconds), min(seconds)
-
-
 def _sim(args) -> int:
+    """A day (or a batch of test days) with the conflict probe on and off, and with ``--batch``
+    > 1 the first of those days alone too: one day of each in turn per round, so that the
+    machine's drift between rounds falls on both sides of every ratio (medians of each
+    round's own)."""
     root = data_dir(args.data_dir)
     t = time.perf_counter()
     plans = load_source(args.source, root)
     load_s = time.perf_counter() - t
-    sim = Simulator(plans, config_from(args))
+    on = config_from(args)
+    off = replace(on, prediction_steps=0)
     shifts = scenario_shifts(plans, "day" if args.batch == 1 else "test", args.batch)
-    summary, median_s, min_s = _time_day(sim, shifts, args.repeat)
+    days = {"on": (on, shifts), "off": (off, shifts)}
+    if args.batch > 1:
+        days |= {"batch1_on": (on, shifts[:1]), "batch1_off": (off, shifts[:1])}
+    sims = {name: Simulator(plans, cfg) for name, (cfg, _) in days.items()}
+    flown = {name: rollout(sims[name], days[name][1]) for name in days}  # warm-up: first-touch allocations, JIT cache
+    seconds = {name: [] for name in days}
+    for _ in range(args.repeat):
+        for name in days:
+            seconds[name].append(rollout(sims[name], days[name][1]).seconds)
+    median = {name: statistics.median(s) for name, s in seconds.items()}
+
+    def per_round(a: str, b: str) -> float:
+        return statistics.median(x / y for x, y in zip(seconds[a], seconds[b]))
+
+    steps = flown["on"].aircraft_steps
     figures = {
         "source": plans.source,
         "flights": plans.n_flights,
         "batch": args.batch,
         "load_seconds": load_s,
-        "day_seconds": median_s,
-        "day_seconds_min": min_s,
-        "steps": summary.steps,
-        "aircraft_steps": summary.aircraft_steps,
-        "aircraft_steps_per_s": summary.aircraft_steps / median_s,
-        "conflict_aircraft_steps": summary.conflict_aircraft_steps,
-        "unfinished_aircraft": summary.unfinished,
+        "day_seconds": median["on"],
+        "day_seconds_min": min(seconds["on"]),
+        "steps": flown["on"].steps,
+        "aircraft_steps": steps,
+        "aircraft_steps_per_s": steps / median["on"],
+        "conflict_aircraft_steps": flown["on"].conflict_aircraft_steps,
+        "unfinished_aircraft": flown["on"].unfinished,
+        "day_seconds_without_prediction": median["off"],
+        "with_over_without_prediction": per_round("on", "off"),
+        "prediction_share": 1.0 - 1.0 / per_round("on", "off"),
     }
     if args.batch > 1:
-        single, single_s, _ = _time_day(sim, shifts[:1], args.repeat)
-        figures["batch1_day_seconds"] = single_s
-        figures["batch1_aircraft_steps_per_s"] = single.aircraft_steps / single_s
-        figures["speedup_vs_batch1"] = figures["aircraft_steps_per_s"] / figures["batch1_aircraft_steps_per_s"]
+        single = flown["batch1_on"].aircraft_steps
+        figures |= {
+            "batch1_day_seconds": median["batch1_on"],
+            "batch1_aircraft_steps_per_s": single / median["batch1_on"],
+            "batch1_with_over_without_prediction": per_round("batch1_on", "batch1_off"),
+            # aircraft-steps/s of the batch over those of its first day alone, per round
+            "speedup_vs_batch1": per_round("batch1_on", "on") * steps / single,
+            "speedup_vs_batch1_without_prediction": per_round("batch1_off", "off") * steps / single,
+        }
     emit(figures, args.json)
     return 0
 

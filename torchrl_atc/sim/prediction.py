@@ -19,12 +19,12 @@ partners, capped at :data:`MISS_CAP_M`. Its time is that of the pass that sets i
 **How it is made cheap** (issue 28) without changing one value of that:
 
 1. Trajectories are flown as route distances first (no trigonometry, every route walked
-   once); positions on the sphere are computed for every sample of the aircraft keeping
-   their speed, and for an agent's faster or slower trajectory only where a pair needs them.
+   once); positions on the sphere are computed only where a pair needs them, and at the
+   chunks' ends.
 2. Over every chunk of the horizon (:data:`CHUNK_S`, a decision step) each aircraft gets a
    straight *track*, from its position at the chunk's first sample to its last, flown at a
-   constant rate, and how far it strays from it at any instant (its samples, and so the
-   chords between them, measured against the track's point of the same instant); the
+   constant rate, and how far it may stray from it at any instant (bounded from the route
+   distances flown, :func:`_tracks`); the
    agent's other speeds stray farther by how far along its route the speed step puts it (a
    chord is no longer than the route between its ends). Two aircraft pass no closer in a
    chunk than their tracks do, less both strays.
@@ -240,19 +240,19 @@ def _tracks(table, flown, n, n_a, per_chunk, pos, placed):
     (``head``, ``tail`` [n, C, 3], m, ECEF); how far each row strays from its track at any
     instant (m) [R, C]; and each row's lowest and highest altitude (m) [R, C].
 
-    The stray of a keep row is the farthest any of its samples lies from the track's point of
-    the same instant (the chords between samples lie no farther: both are linear in between);
-    its positions at every sample are placed. An agent's faster or slower row strays as far as
-    its keep row plus how far along its route the other speed puts it at any sample (a chord
-    is no longer than the route between its ends)."""
+    A sample is within route distance ``s`` of the track's head and ``L - s`` of its tail
+    (``L`` the route flown in the chunk; a chord is no longer than the route between its ends):
+    so it lies within ``sqrt(L² - C²) / 2`` of the line through both (``C`` the track's length)
+    at a foot between ``s - (L - C)`` and ``s`` from the head, and the track's point of its
+    instant is ``w·C`` from the head. The chords between samples stray no farther (both are
+    linear in between). Only the heads and tails are placed. An agent's faster or slower row
+    strays as far as its keep row plus how far along its route the other speed puts it."""
     dist, seg, frac, alt = flown[:4]
     n_rows, substeps = dist.shape[0], dist.shape[1] - 1
     n_c = (substeps + per_chunk - 1) // per_chunk
     head, tail = np.empty((n, n_c, 3)), np.empty((n, n_c, 3))
     stray, alt_lo, alt_hi = np.empty((n_rows, n_c)), np.empty((n_rows, n_c)), np.empty((n_rows, n_c))
     for r in range(n_rows):  # a row at a time: its route's segments stay in the cache
-        if r < n:
-            _place(table, seg, frac, r, 0, substeps, pos, placed)
         for c in range(n_c):
             k0, k1 = _chunk(c, per_chunk, substeps)
             lo, hi = np.inf, -np.inf
@@ -260,15 +260,20 @@ def _tracks(table, flown, n, n_a, per_chunk, pos, placed):
                 lo, hi = min(lo, alt[r, k]), max(hi, alt[r, k])
             alt_lo[r, c], alt_hi[r, c] = lo, hi
             if r < n:
+                _place(table, seg, frac, r, k0, k0, pos, placed)
+                _place(table, seg, frac, r, k1, k1, pos, placed)
                 for a in range(3):
                     head[r, c, a], tail[r, c, a] = pos[r, k0, a] * EARTH_RADIUS_M, pos[r, k1, a] * EARTH_RADIUS_M
+                chord = math.sqrt((tail[r, c, 0] - head[r, c, 0]) ** 2 + (tail[r, c, 1] - head[r, c, 1]) ** 2
+                                  + (tail[r, c, 2] - head[r, c, 2]) ** 2)
+                route = dist[r, k1] - dist[r, k0]
+                slack = max(route - chord, 0.0)  # how much longer the route is than the chord
+                off_line = 0.25 * slack * (route + chord)  # squared
                 far = 0.0
                 for k in range(k0 + 1, k1):
-                    w = (k - k0) / (k1 - k0)
-                    far = max(far, math.sqrt(
-                        (pos[r, k, 0] * EARTH_RADIUS_M - (head[r, c, 0] + (tail[r, c, 0] - head[r, c, 0]) * w)) ** 2
-                        + (pos[r, k, 1] * EARTH_RADIUS_M - (head[r, c, 1] + (tail[r, c, 1] - head[r, c, 1]) * w)) ** 2
-                        + (pos[r, k, 2] * EARTH_RADIUS_M - (head[r, c, 2] + (tail[r, c, 2] - head[r, c, 2]) * w)) ** 2))
+                    s_k, q = dist[r, k] - dist[r, k0], chord * (k - k0) / (k1 - k0)
+                    along = max(abs(s_k - q), abs(s_k - slack - q))
+                    far = max(far, math.sqrt(off_line + along * along))
                 stray[r, c] = far + _SLACK_M
             else:
                 x = (r - n) % n_a
@@ -277,18 +282,6 @@ def _tracks(table, flown, n, n_a, per_chunk, pos, placed):
                     drift = max(drift, abs(dist[r, k] - dist[x, k]))
                 stray[r, c] = stray[x, c] + drift + _SLACK_M
     return head, tail, stray, alt_lo, alt_hi
-
-
-@numba.njit(**_JIT)
-def _track_gap(head, tail, p, q, c):
-    """How close the straight tracks of ``p`` and ``q`` come in chunk ``c`` (m): the closest
-    approach of their linear relative motion."""
-    r0x, r0y, r0z = head[q, c, 0] - head[p, c, 0], head[q, c, 1] - head[p, c, 1], head[q, c, 2] - head[p, c, 2]
-    dx = (tail[q, c, 0] - head[q, c, 0]) - (tail[p, c, 0] - head[p, c, 0])
-    dy = (tail[q, c, 1] - head[q, c, 1]) - (tail[p, c, 1] - head[p, c, 1])
-    dz = (tail[q, c, 2] - head[q, c, 2]) - (tail[p, c, 2] - head[p, c, 2])
-    tau = min(max(-(r0x * dx + r0y * dy + r0z * dz) / max(dx * dx + dy * dy + dz * dz, 1e-9), 0.0), 1.0)
-    return math.sqrt((r0x + dx * tau) ** 2 + (r0y + dy * tau) ** 2 + (r0z + dz * tau) ** 2)
 
 
 @numba.njit(**_JIT)
@@ -337,6 +330,8 @@ def _screen(flown, tracks, t0, scenario, n_a, sample_s, per_chunk, cap, vertical
     a1, a2 = (1, 2) if narrow == 0 else ((0, 2) if narrow == 1 else (0, 1))
     order = np.arange(n)  # by cell: sorted in the first chunk, then kept nearly sorted from chunk to chunk
     key, up = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.bool_)
+    cell_of, id_of, up_of = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.bool_)
+    low_of, high_of, reach_of, at_of, move_of = np.empty(n), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3))
     apart = vertical + _SLACK_M if vertical >= 0.0 and not exhaustive else np.inf  # altitudes this far apart never meet
     for c in range(n_c):
         k0, k1 = _chunk(c, per_chunk, substeps)
@@ -355,6 +350,12 @@ def _screen(flown, tracks, t0, scenario, n_a, sample_s, per_chunk, cap, vertical
             key[p] = (scenario[p] * stride1 + (int((centre[p, c, a1] - base1) / width) + 1) * stride2
                       + int((centre[p, c, a2] - base2) / width) + 1)
         _shell_sort(order, key, low[:, c])  # by cell, then lowest altitude
+        for u in range(n):  # this chunk's numbers in that order: the sweeps below read them in turn
+            p = order[u]
+            cell_of[u], id_of[u], up_of[u] = key[p], p, up[p]
+            low_of[u], high_of[u], reach_of[u] = low[p, c], high[p, c], reach[p, c]
+            for a in range(3):
+                at_of[u, a], move_of[u, a] = head[p, c, a], tail[p, c, a] - head[p, c, a]
         # a cell's aircraft against each other and against the next four cells' (those of
         # higher numbers: every neighbouring pair of cells once), found by pointers that only
         # move forward, as the cells do; within a pair of cells, only those whose altitudes
@@ -363,41 +364,44 @@ def _screen(flown, tracks, t0, scenario, n_a, sample_s, per_chunk, cap, vertical
         at = np.zeros(4, dtype=np.int64)
         u0 = 0
         while u0 < n:
-            cell = key[order[u0]]
+            cell = cell_of[u0]
             u1 = u0
-            while u1 < n and key[order[u1]] == cell:
+            while u1 < n and cell_of[u1] == cell:
                 u1 += 1
             for side in range(5):
                 if side == 0:
                     v0, v1 = u0, u1
                 else:
                     target = cell + ahead[side - 1]
-                    while at[side - 1] < n and key[order[at[side - 1]]] < target:
+                    while at[side - 1] < n and cell_of[at[side - 1]] < target:
                         at[side - 1] += 1
                     v0 = v1 = at[side - 1]
-                    while v1 < n and key[order[v1]] == target:
+                    while v1 < n and cell_of[v1] == target:
                         v1 += 1
                 span = 0.0  # the widest altitude range in the other cell
                 for v in range(v0, v1):
-                    span = max(span, high[order[v], c] - low[order[v], c])
+                    span = max(span, high_of[v] - low_of[v])
                 j = v0
                 for u in range(u0, u1):
-                    p = order[u]
-                    if not up[p]:
+                    if not up_of[u]:
                         continue
                     if side == 0:
                         j = u + 1
-                    else:  # those whose highest altitude is a vertical minimum below p's lowest
-                        while j < v1 and low[order[j], c] <= low[p, c] - apart - span:
+                    else:  # those whose highest altitude is a vertical minimum below u's lowest
+                        while j < v1 and low_of[j] <= low_of[u] - apart - span:
                             j += 1
                     for v in range(j, v1):
-                        q = order[v]
-                        if low[q, c] - high[p, c] >= apart:
-                            break  # this one and those after it are a vertical minimum above p
-                        if not up[q] or (p >= n_a and q >= n_a) or low[p, c] - high[q, c] >= apart:
+                        if low_of[v] - high_of[u] >= apart:
+                            break  # this one and those after it are a vertical minimum above u
+                        p, q = id_of[u], id_of[v]
+                        if not up_of[v] or (p >= n_a and q >= n_a) or low_of[u] - high_of[v] >= apart:
                             continue
-                        g = _track_gap(head, tail, p, q, c)
-                        if not exhaustive and g - reach[p, c] - reach[q, c] - _SLACK_M > cap:
+                        # how close the straight tracks come: the closest approach of their linear relative motion
+                        r0x, r0y, r0z = at_of[v, 0] - at_of[u, 0], at_of[v, 1] - at_of[u, 1], at_of[v, 2] - at_of[u, 2]
+                        dx, dy, dz = move_of[v, 0] - move_of[u, 0], move_of[v, 1] - move_of[u, 1], move_of[v, 2] - move_of[u, 2]
+                        tau = min(max(-(r0x * dx + r0y * dy + r0z * dz) / max(dx * dx + dy * dy + dz * dz, 1e-9), 0.0), 1.0)
+                        g = math.sqrt((r0x + dx * tau) ** 2 + (r0y + dy * tau) ** 2 + (r0z + dz * tau) ** 2)
+                        if not exhaustive and g - reach_of[u] - reach_of[v] - _SLACK_M > cap:
                             continue
                         if m + 2 > len(ex):
                             ex, ey, ec, eg = _grown(ex), _grown(ey), _grown(ec), _grown(eg)
