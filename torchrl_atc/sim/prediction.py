@@ -74,8 +74,13 @@ _SLACK_M = 1.0
 Earth's centre (~1e-9 m)."""
 _SLACK_S = 1e-6
 """Slack on every time bound (s)."""
+_MIN_WIDTH_M = 1.0
+"""The narrowest strip of the probe's sweep (m): the cap and the tracks make them far wider."""
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+"""The kernels' compilation: cached on disk, numpy's floating-point errors (inf and NaN, not
+exceptions); the small helpers are also inlined where they are called (``inline="always"``:
+measured, a call to place one sample's position cost more than the position)."""
 
 
 @dataclass
@@ -150,7 +155,7 @@ def _probe(table, last_point, flight, seg0, dist0, offset, entry, t0, scenario, 
                     exhaustive)
 
 
-@numba.njit(**_JIT)
+@numba.njit(inline="always", **_JIT)
 def _dot3(x0, x1, x2, y0, y1, y2):
     """A 3-vector dot product summed as numpy's ``einsum`` sums one (the first and third
     products, then the second: two SIMD lanes and a tail), so that a kernel's numbers are
@@ -160,7 +165,7 @@ def _dot3(x0, x1, x2, y0, y1, y2):
     return (x0 * y0 + x2 * y2) + x1 * y1
 
 
-@numba.njit(**_JIT)
+@numba.njit(inline="always", **_JIT)
 def _chunk(c, per_chunk, substeps):
     """The first and last sample of chunk ``c``."""
     return c * per_chunk, min((c + 1) * per_chunk, substeps)
@@ -210,7 +215,7 @@ def _walk(table, last_point, flight, seg0, dist0, offset, entry, t0, horizon_s, 
     return dist, seg, frac, alt, start, end
 
 
-@numba.njit(**_JIT)
+@numba.njit(inline="always", **_JIT)
 def _place(table, seg, frac, r, k0, k1, pos, placed):
     """The unit vectors of row ``r`` at samples ``k0..k1`` into ``pos`` [R, S+1, 3], where not
     ``placed`` yet: what :meth:`Routes.along` computes (a fraction along the segment's great
@@ -328,87 +333,76 @@ def _screen(flown, tracks, t0, scenario, n_a, sample_s, per_chunk, cap, vertical
                 lo3[a], hi3[a] = min(lo3[a], centre[p, c, a]), max(hi3[a], centre[p, c, a])
     narrow = int(np.argmin(hi3 - lo3))  # the grid spans the other two axes
     a1, a2 = (1, 2) if narrow == 0 else ((0, 2) if narrow == 1 else (0, 1))
-    order = np.arange(n)  # by cell: sorted in the first chunk, then kept nearly sorted from chunk to chunk
+    order = np.arange(n)  # by strip, then along it: kept from chunk to chunk, which changes it little
     key, up = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.bool_)
-    cell_of, id_of, up_of = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.bool_)
+    strip_of, id_of, up_of = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.bool_)
+    along_of, across_of, half_of = np.empty(n), np.empty(n), np.empty(n)
     low_of, high_of, reach_of, at_of, move_of = np.empty(n), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3))
+    along = np.empty(n)
+    n_sc = scenario.max() + 1
     apart = vertical + _SLACK_M if vertical >= 0.0 and not exhaustive else np.inf  # altitudes this far apart never meet
     for c in range(n_c):
         k0, k1 = _chunk(c, per_chunk, substeps)
         t_begin, t_end = sample_s * k0 - _SLACK_S, sample_s * k1 + _SLACK_S
-        width, base1, base2, top1, top2 = 1.0, np.inf, np.inf, -np.inf, -np.inf
+        width, base1, top1 = _MIN_WIDTH_M, np.inf, -np.inf
         for p in range(n):
             up[p] = exhaustive or (start[p] - t0[p] <= t_end and last[p] - t0[p] >= t_begin)  # airborne now
             width = max(width, 2.0 * half[p, c])
             base1, top1 = min(base1, centre[p, c, a1]), max(top1, centre[p, c, a1])
-            base2, top2 = min(base2, centre[p, c, a2]), max(top2, centre[p, c, a2])
         if exhaustive:
-            width = 2.0 * max(top1 - base1, top2 - base2) + 1.0  # one cell: every pair
-        stride2 = int((top2 - base2) / width) + 3
-        stride1 = (int((top1 - base1) / width) + 3) * stride2
-        for p in range(n):  # cells numbered from 1, so that every neighbour has a number
-            key[p] = (scenario[p] * stride1 + (int((centre[p, c, a1] - base1) / width) + 1) * stride2
-                      + int((centre[p, c, a2] - base2) / width) + 1)
-        _shell_sort(order, key, low[:, c])  # by cell, then lowest altitude
+            width = np.inf  # one strip, one window: every pair
+        strips = int((top1 - base1) / width) + 2 if not exhaustive else 2  # in each scenario, one more than it has
+        for p in range(n):
+            key[p] = scenario[p] * strips + (int((centre[p, c, a1] - base1) / width) if not exhaustive else 0)
+            along[p] = centre[p, c, a2]
+        # by strip, then along it: the last chunk's order, regrouped by strip (stably), is nearly sorted
+        order = _grouped(order, key, n_sc * strips)
+        _insertion_sort(order, key, along)
         for u in range(n):  # this chunk's numbers in that order: the sweeps below read them in turn
             p = order[u]
-            cell_of[u], id_of[u], up_of[u] = key[p], p, up[p]
+            strip_of[u], id_of[u], up_of[u], along_of[u] = key[p], p, up[p], centre[p, c, a2]
+            across_of[u], half_of[u] = centre[p, c, a1], half[p, c]
             low_of[u], high_of[u], reach_of[u] = low[p, c], high[p, c], reach[p, c]
             for a in range(3):
                 at_of[u, a], move_of[u, a] = head[p, c, a], tail[p, c, a] - head[p, c, a]
-        # a cell's aircraft against each other and against the next four cells' (those of
-        # higher numbers: every neighbouring pair of cells once), found by pointers that only
-        # move forward, as the cells do; within a pair of cells, only those whose altitudes
-        # may come within the vertical minimum, by windows over the lowest altitudes
-        ahead = (1, stride2 - 1, stride2, stride2 + 1)
-        at = np.zeros(4, dtype=np.int64)
+        # each aircraft against those after it in its strip and those of the next strip, within
+        # a window along the strip as wide as the widest box (pointers that only move forward)
         u0 = 0
         while u0 < n:
-            cell = cell_of[u0]
             u1 = u0
-            while u1 < n and cell_of[u1] == cell:
+            while u1 < n and strip_of[u1] == strip_of[u0]:
                 u1 += 1
-            for side in range(5):
-                if side == 0:
-                    v0, v1 = u0, u1
-                else:
-                    target = cell + ahead[side - 1]
-                    while at[side - 1] < n and cell_of[at[side - 1]] < target:
-                        at[side - 1] += 1
-                    v0 = v1 = at[side - 1]
-                    while v1 < n and cell_of[v1] == target:
-                        v1 += 1
-                span = 0.0  # the widest altitude range in the other cell
-                for v in range(v0, v1):
-                    span = max(span, high_of[v] - low_of[v])
-                j = v0
-                for u in range(u0, u1):
-                    if not up_of[u]:
-                        continue
-                    if side == 0:
-                        j = u + 1
-                    else:  # those whose highest altitude is a vertical minimum below u's lowest
-                        while j < v1 and low_of[j] <= low_of[u] - apart - span:
-                            j += 1
-                    for v in range(j, v1):
-                        if low_of[v] - high_of[u] >= apart:
-                            break  # this one and those after it are a vertical minimum above u
+            v1 = u1
+            while v1 < n and strip_of[v1] == strip_of[u0] + 1:
+                v1 += 1
+            j = u1
+            for u in range(u0, u1):
+                if not up_of[u]:
+                    continue
+                while j < v1 and along_of[j] < along_of[u] - width:
+                    j += 1
+                for first_v, last_v in ((u + 1, u1), (j, v1)):  # this strip, then the next
+                    for v in range(first_v, last_v):
+                        if along_of[v] - along_of[u] > width:
+                            break
                         p, q = id_of[u], id_of[v]
-                        if not up_of[v] or (p >= n_a and q >= n_a) or low_of[u] - high_of[v] >= apart:
+                        if (not up_of[v] or (p >= n_a and q >= n_a)
+                                or abs(along_of[v] - along_of[u]) > half_of[u] + half_of[v]
+                                or abs(across_of[v] - across_of[u]) > half_of[u] + half_of[v]
+                                or low_of[v] - high_of[u] >= apart or low_of[u] - high_of[v] >= apart):
                             continue
                         # how close the straight tracks come: the closest approach of their linear relative motion
                         r0x, r0y, r0z = at_of[v, 0] - at_of[u, 0], at_of[v, 1] - at_of[u, 1], at_of[v, 2] - at_of[u, 2]
                         dx, dy, dz = move_of[v, 0] - move_of[u, 0], move_of[v, 1] - move_of[u, 1], move_of[v, 2] - move_of[u, 2]
                         tau = min(max(-(r0x * dx + r0y * dy + r0z * dz) / max(dx * dx + dy * dy + dz * dz, 1e-9), 0.0), 1.0)
                         g = math.sqrt((r0x + dx * tau) ** 2 + (r0y + dy * tau) ** 2 + (r0z + dz * tau) ** 2)
-                        if not exhaustive and g - reach_of[u] - reach_of[v] - _SLACK_M > cap:
-                            continue
-                        if m + 2 > len(ex):
-                            ex, ey, ec, eg = _grown(ex), _grown(ey), _grown(ec), _grown(eg)
-                        for agent, other in ((p, q), (q, p)):
-                            if agent < n_a:
-                                ex[m], ey[m], ec[m], eg[m] = agent, other, c, g
-                                m += 1
+                        if exhaustive or g - reach_of[u] - reach_of[v] - _SLACK_M <= cap:
+                            if m + 2 > len(ex):
+                                ex, ey, ec, eg = _grown(ex), _grown(ey), _grown(ec), _grown(eg)
+                            for agent, other in ((p, q), (q, p)):
+                                if agent < n_a:
+                                    ex[m], ey[m], ec[m], eg[m] = agent, other, c, g
+                                    m += 1
             u0 = u1
     return _by_agent(ex[:m], ey[:m], ec[:m], eg[:m], n_a, n, n_c)
 
@@ -451,22 +445,32 @@ def _grown(a):
 
 
 @numba.njit(**_JIT)
-def _shell_sort(order, key, then):
-    """Sort ``order`` in place by ``key[order]``, then ``then[order]``: a Shell sort (gaps
-    ``(3^k - 1) / 2``), close to linear when it is nearly sorted already (the order of the
-    chunk before). Written out because numba compiles its own sorts for seconds."""
-    gap = 1
-    while gap < len(order) // 3:
-        gap = 3 * gap + 1
-    while gap > 0:
-        for u in range(gap, len(order)):
-            p = order[u]
-            v = u - gap
-            while v >= 0 and (key[order[v]] > key[p] or (key[order[v]] == key[p] and then[order[v]] > then[p])):
-                order[v + gap] = order[v]
-                v -= gap
-            order[v + gap] = p
-        gap //= 3
+def _grouped(order, key, n_keys):
+    """``order`` sorted by ``key[order]`` (``0 <= key < n_keys``), keeping its order within a key:
+    a counting sort."""
+    first = np.zeros(n_keys + 1, dtype=np.int64)
+    for p in order:
+        first[key[p] + 1] += 1
+    for k in range(n_keys):
+        first[k + 1] += first[k]
+    out = np.empty_like(order)
+    for p in order:
+        out[first[key[p]]] = p
+        first[key[p]] += 1
+    return out
+
+
+@numba.njit(**_JIT)
+def _insertion_sort(order, key, then):
+    """Sort ``order`` in place by ``key[order]``, then ``then[order]``: linear when it is nearly
+    sorted already."""
+    for u in range(1, len(order)):
+        p = order[u]
+        v = u - 1
+        while v >= 0 and (key[order[v]] > key[p] or (key[order[v]] == key[p] and then[order[v]] > then[p])):
+            order[v + 1] = order[v]
+            v -= 1
+        order[v + 1] = p
 
 
 @numba.njit(**_JIT)
@@ -518,7 +522,7 @@ def _measure(table, flown, tracks, near, pos, placed, offset, t0, n_a, horizon_s
     return out[0], out[1], out[2], out[3]
 
 
-@numba.njit(**_JIT)
+@numba.njit(inline="always", **_JIT)
 def _interval_pass(pos, alt, a, b, s, t0, sample_s, vertical):
     """The closest approach of rows ``a`` and ``b`` in sampling interval ``s`` (m) and its
     instant (s), inf where the vertical rule separates them then: the numpy measurement's
