@@ -1,4 +1,4 @@
-"""The air traffic simulator (numpy only): a batch of scenarios of one day, stepped together."""
+"""The air traffic simulator (numpy, and numba for the conflict probe; no torch): a batch of scenarios of one day, stepped together."""
 
 from torchrl_atc.sim.config import REWARD_PRESETS, RewardWeights, SimConfig
 from torchrl_atc.sim.observations import Observation

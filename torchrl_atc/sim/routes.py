@@ -40,6 +40,7 @@ class Routes:
         first_point, last_point: [F] global index of each flight's first and last point.
         total_dist_m, mean_speed_mps: [F] route length and average scheduled speed (v0).
         sched_first_s, sched_last_s: [F] scheduled entry and exit times (s since epoch).
+        table: [P, 16] each segment's numbers in one row, for compiled code (:data:`TABLE_COLUMNS`).
     """
 
     def __init__(self, plans: FlightPlans):
