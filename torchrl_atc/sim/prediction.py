@@ -28,11 +28,11 @@ partners, capped at :data:`MISS_CAP_M`. Its time is that of the pass that sets i
    agent's other speeds stray farther by how far along its route the speed step puts it (a
    chord is no longer than the route between its ends). Two aircraft pass no closer in a
    chunk than their tracks do, less both strays.
-3. Pairs come chunk by chunk from a grid over the two axes of widest spread, its cells as
-   wide as the widest box around a track (its stray and half the cap around it), within a
-   pair of neighbouring cells only those whose altitudes may come within the vertical
-   minimum (sorted by altitude); a pair is measured only in chunks where both are airborne
-   and their tracks come within the cap and their strays.
+3. Pairs come chunk by chunk from strips across the two axes of widest spread, each as wide
+   as the widest box around a track (its stray and half the cap around it), swept along
+   their length against their own and the next strip's aircraft; a pair is measured only in
+   chunks where both are airborne, their altitudes may come within the vertical minimum, and
+   their tracks come within the cap and their strays.
 4. A chunk is skipped once its bound exceeds the closest pass found so far for that agent
    (or within that pair): it cannot change the minimum, nor which pass sets its time.
 
@@ -66,8 +66,8 @@ nothing to act on, and a bounded feature."""
 CHUNK_S = 240.0
 """The span of the horizon one straight track covers: a decision step (4 samples of the default
 1-min sampling). Measured on this machine at busy instants: 2-min chunks took the ELSA day's
-prediction 1.7x as long (twice the grids and pairs for little less measuring), 8-min ones the
-same as 4 within the noise (the grid's cells are wider, the tracks stray farther)."""
+prediction 1.7x as long (twice the sweeps and pairs for little less measuring), 8-min ones the
+same as 4 within the noise (the strips are wider, the tracks stray farther)."""
 
 _SLACK_M = 1.0
 """Slack on every distance bound (m), far above the rounding of positions ~6,400 km from the
@@ -300,10 +300,11 @@ def _screen(flown, tracks, t0, scenario, n_a, sample_s, per_chunk, cap, vertical
     A pair may pass within the cap in a chunk where both are airborne, their altitudes are not
     a vertical minimum apart throughout, and their tracks come within the cap and their
     strays. What is checked holds for an aircraft at any of its speeds: its widest stray, its
-    latest exit, the altitudes any of them flies. The pairs to check come chunk by chunk from a
-    grid over the two axes of widest spread, its cells as wide as the widest box around a
-    track (its stray and half the cap around it): boxes that overlap lie in the same or
-    neighbouring cells. ``exhaustive``: every pair of the same scenario, every chunk."""
+    latest exit, the altitudes any of them flies. The pairs to check come chunk by chunk from
+    strips across one of the two axes of widest spread, each as wide as the widest box around
+    a track (its stray and half the cap around it), sorted along the other: boxes that
+    overlap lie in one strip or two neighbouring ones, within that width along them.
+    ``exhaustive``: every pair of the same scenario, every chunk."""
     start, end = flown[4], flown[5]
     head, tail, stray, alt_lo, alt_hi = tracks
     n, n_c, n_rows = head.shape[0], head.shape[1], stray.shape[0]
