@@ -137,10 +137,11 @@ def test_a_fork_flies_on_exactly_as_the_original_and_leaves_it_alone(elsa):
 
 
 def test_an_aircraft_flies_the_same_whatever_else_is_flown_with_it(elsa):
-    # fly()'s window of route segments grows with the aircraft of a call; no trajectory may
-    # depend on it (the prediction flies three speed plans in one call). On schedule, route
-    # points fall on sample instants: a window that ended exactly there (or within the exit
-    # test's microsecond) once declared the aircraft gone mid-route (steps 12, 247, 267 here).
+    # fly() walks each route on its own: an aircraft's trajectory (a step's, or the prediction's
+    # 20 min) is the same to the bit alone as among everyone airborne. On schedule, route
+    # points fall on sample instants: only an aircraft at its route's end may leave (a walk
+    # that ended exactly there, or within the exit test's microsecond, once declared aircraft
+    # gone mid-route)
     from torchrl_atc.sim.kinematics import _PER_AIRCRAFT, fly
 
     sim = Simulator(elsa)
@@ -151,14 +152,15 @@ def test_an_aircraft_flies_the_same_whatever_else_is_flown_with_it(elsa):
         args = (sim.routes, sim.flight_of[ids], sim.dist_m[ids], sim.seg[ids], sim.offset_mps[ids], sim.entry_s[ids],
                 sim._t0(ids))
         for horizon_s, substeps in ((60.0, 2), (240.0, 8), (1200.0, 20)):
-            together = [fly(*args, horizon_s, substeps, window)[0] for window in (1, 64)]
-            for name in _PER_AIRCRAFT:
-                assert np.array_equal(getattr(together[0], name), getattr(together[1], name)), (sim.steps, name)
-        if sim.steps[0] % 20 == 0 and len(ids):
-            k = rng.integers(len(ids))  # alone
-            alone = fly(*(a[k:k + 1] if isinstance(a, np.ndarray) else a for a in args), 1200.0, 20, 1)[0]
-            for name in _PER_AIRCRAFT:
-                assert np.array_equal(getattr(alone, name), getattr(together[1], name)[k:k + 1]), (sim.steps, name)
+            together = fly(*args, horizon_s, substeps)
+            gone = together.left
+            ends = sim.routes.total_dist_m[sim.flight_of[ids][gone]]
+            assert np.abs(together.dist_m[gone] - ends).max(initial=0.0) < 1e-3  # at its end, within a microsecond's flight
+            if sim.steps[0] % 20 == 0 and len(ids):
+                k = rng.integers(len(ids))
+                alone = fly(*(a[k:k + 1] if isinstance(a, np.ndarray) else a for a in args), horizon_s, substeps)
+                for name in _PER_AIRCRAFT:
+                    assert np.array_equal(getattr(alone, name), getattr(together, name)[k:k + 1]), (sim.steps, name)
         r = sim.step(np.full(len(ids), KEEP))
 
 

@@ -1,11 +1,13 @@
-"""Aircraft motion over one decision step, for many aircraft at once.
+"""Aircraft motion over one decision step, for many aircraft at once: the one motion model of
+the step, the look-ahead and the conflict probe.
 
 Within a decision step an aircraft's speed offset is constant, so on each route segment it
 flies at ``scheduled segment speed + offset``: distance is a piecewise-linear function of
 time, with breaks where it passes route points. :func:`fly` evaluates that function exactly
-at the step's sample instants (every ``substep_s``) for all aircraft together, over a
-window of the next W segments of each route (W grows until every aircraft's window covers
-the step), so no Python loop runs over aircraft or over points.
+at the step's sample instants (every ``substep_s``) for all aircraft together: :func:`walk`,
+compiled with numba, walks each route once from the aircraft's state to the last sample (and
+on to its exit if that falls within the step), so no Python loop runs over aircraft or over
+points.
 
 Before an aircraft enters, and after it leaves, its samples are extrapolated along its
 first / last segment at its speed there: relative motion stays linear inside every
@@ -18,9 +20,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
-from torchrl_atc.sim.routes import Routes
+from torchrl_atc.sim.routes import TABLE_COLUMNS, Routes
 
 MIN_SPEED_MPS = 10.0
 """Floor on any flown speed, so that a (malformed) very slow segment cannot stall an aircraft."""
@@ -106,74 +109,28 @@ def fly(
     t0_s: np.ndarray,
     step_s: float,
     substeps: int,
-    window: int = 4,
     summary: bool = True,
-) -> tuple[Trajectory, int]:
-    """Fly N aircraft from their times ``t0_s`` [N] for one step; returns the trajectory
-    and the window used.
+) -> Trajectory:
+    """Fly N aircraft from their times ``t0_s`` [N] for one step.
 
     ``dist_m``/``seg`` are each aircraft's state at ``t0_s`` (distance 0 on the first
     segment for an aircraft that enters during the step, at ``entry_s``). Each scenario
-    has its own clock, hence one ``t0_s`` per aircraft. ``window`` is a starting guess of
-    how many segments a step can span; the returned value is a good guess for the next call.
-    ``summary`` False leaves out the step's end state (``dist_m``, ``seg``, ``left``,
-    ``mean_speed_mps`` are None): what a prediction, which only samples, does without.
+    has its own clock, hence one ``t0_s`` per aircraft. ``summary`` False leaves out the
+    step's end state (``dist_m``, ``seg``, ``left``, ``mean_speed_mps`` are None).
     """
-    n = len(flight)
-    start = np.maximum(entry_s, t0_s)
-    t_samples = t0_s[:, None] + step_s / substeps * np.arange(substeps + 1)
-    elapsed = t_samples - start[:, None]  # [N, S+1], < 0 before entry
-    t1 = t0_s + step_s
-    last_seg = routes.last_point[flight] - 1
-    remaining_first = routes.next_cum_dist_m.take(seg) - dist_m
-    while True:
-        idx = seg[:, None] + np.arange(window)[None, :]  # [N, W]
-        valid = idx <= last_seg[:, None]
-        idx_c = np.minimum(idx, last_seg[:, None])
-        v = speed_mps(routes, idx_c, offset_mps[:, None])
-        length = routes.seg_len_m[idx_c]
-        length[:, 0] = remaining_first
-        reach = np.cumsum(np.where(valid, length / v, np.inf), axis=1)  # time to each window end
-        # a window covers the step when its end (short of the route's) is reached strictly
-        # after the last sample and the exit test below: then no result depends on W, so
-        # aircraft flown together or apart fly alike
-        short = valid[:, -1] & ((reach[:, -1] <= elapsed[:, -1]) | (start + reach[:, -1] <= t1 + 1e-6))
-        if n == 0 or not short.any():
-            break
-        window *= 2
-    n_valid = np.minimum(last_seg - seg + 1, window)  # valid window segments (seg <= last_seg)
-    # [N, S+1] segments completed: how many window ends each sample has reached. ``reach`` grows
-    # along each row (only its first term can be negative), so the window ends any sample reaches
-    # are a prefix of the columns: count over that prefix, one column at a time (a [N, W, S+1]
-    # comparison summed over W costs twice as much)
-    done = np.zeros(elapsed.shape, dtype=np.int64)
-    for k in range(int(np.count_nonzero((reach <= elapsed[:, -1:]).any(axis=0)))):
-        done += reach[:, k, None] <= elapsed
-    exited = done >= n_valid[:, None]
-    w = np.minimum(done, n_valid[:, None] - 1)  # window segment each sample lies on
-    # time and distance at the start of that segment (its end, for samples after the exit)
-    at = w + (window * np.arange(n))[:, None]  # [N, S+1] into the flattened [N, W] arrays
-    reach_before = np.concatenate((np.zeros((n, 1)), reach), axis=1).ravel()  # time to each window start
-    reach_prev = reach_before[at + np.arange(n)[:, None] + exited]  # its start (its end once exited)
-    seg_j = idx_c.ravel()[at]
-    base = np.where(exited, routes.next_cum_dist_m.take(seg_j), np.where(w > 0, routes.cum_dist_m.take(seg_j), dist_m[:, None]))
-    d_j = base + v.ravel()[at] * (elapsed - reach_prev)
-
-    along = routes.fraction(seg_j, d_j)  # what Routes.unit_at computes, kept for the positions
-    frac = np.minimum(np.maximum(along, 0.0), 1.0)
-    alt_j = routes.altitude_m.take(seg_j)
-    alt = alt_j + frac * (routes.next_altitude_m.take(seg_j) - alt_j)
-    exit_s = start + reach[np.arange(n), n_valid - 1]
-    end = np.minimum(exit_s, t1)
+    d_j, seg_j, along, alt, start, end, exits, fastest = walk(
+        routes.table, routes.last_point, np.asarray(flight), np.asarray(seg), np.asarray(dist_m, dtype=np.float64),
+        np.asarray(offset_mps, dtype=np.float64), np.asarray(entry_s, dtype=np.float64),
+        np.asarray(t0_s, dtype=np.float64), float(step_s), int(substeps))
     left = dist_end = mean_speed = seg_end = None
     if summary:
-        left = exit_s <= t1 + 1e-6  # whole-second schedules end on grid instants; ignore rounding
+        left = exits
         dist_end = np.minimum(d_j[:, -1], routes.total_dist_m[flight])
         airborne = end - start
         current = speed_mps(routes, seg, offset_mps)
         mean_speed = np.where(airborne > 0, (dist_end - dist_m) / np.where(airborne > 0, airborne, 1.0), current)
         seg_end = seg_j[:, -1]
-    traj = Trajectory(
+    return Trajectory(
         routes=routes,
         t0_s=t0_s,
         sample_seg=seg_j,
@@ -186,6 +143,69 @@ def fly(
         left=left,
         mean_speed_mps=mean_speed,
         sample_frac=along,
-        max_speed_mps=float(np.max(v, initial=0.0)),  # beyond the route's end, v repeats its last segment's
+        max_speed_mps=float(fastest),
     )
-    return traj, int(np.max(w[:, -1], initial=0)) + 2
+
+
+_CUM, _NEXT_CUM, _LEN, _SPEED, _SAFE_LEN, _HAS_LEN, _ALT, _NEXT_ALT = (
+    TABLE_COLUMNS.index(name) for name in ("cum_dist_m", "next_cum_dist_m", "seg_len_m", "seg_speed_mps",
+                                            "safe_len_m", "has_len", "altitude_m", "next_altitude_m"))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def walk(table, last_point, flight, seg0, dist0, offset, entry, t0, step_s, substeps):
+    """Every aircraft flown over the step, sampled every ``step_s / substeps``: route distance,
+    segment, fraction along it (unclipped: positions extrapolate along the segment's great
+    circle) and altitude at every sample [N, S+1]; the part of the step it is airborne (start,
+    end [N]); whether it reaches its last point within the step (``1e-6`` s of rounding
+    allowed: whole-second schedules end on grid instants) [N]; and the fastest anyone flies
+    during the step (m/s).
+
+    Each route is walked once, from the aircraft's segment to the last sample's, and on to its
+    exit if that comes within the step: the times to each segment's end are summed in order,
+    and a sample's distance is the distance where its segment starts plus the speed times the
+    time since (:attr:`Routes.table` holds each segment's numbers in one row)."""
+    n = len(flight)
+    dist, frac, alt = np.empty((n, substeps + 1)), np.empty((n, substeps + 1)), np.empty((n, substeps + 1))
+    seg = np.empty((n, substeps + 1), dtype=np.int64)
+    start, end, exits = np.empty(n), np.empty(n), np.zeros(n, dtype=np.bool_)
+    fastest = 0.0
+    h = step_s / substeps
+    for r in range(n):
+        s0, d0, off = seg0[r], dist0[r], offset[r]
+        begin = max(entry[r], t0[r])
+        t1 = t0[r] + step_s
+        n_valid = last_point[flight[r]] - s0  # segments from s0 to the route's last one
+        w, v = 0, max(table[s0, _SPEED] + off, MIN_SPEED_MPS)
+        fastest = max(fastest, v)
+        before, reach = 0.0, (table[s0, _NEXT_CUM] - d0) / v  # time to the start and the end of segment s0 + w
+        for k in range(substeps + 1):
+            el = (t0[r] + h * k) - begin  # < 0 before entry
+            while w < n_valid - 1 and reach <= el:
+                w += 1
+                before = reach
+                v = max(table[s0 + w, _SPEED] + off, MIN_SPEED_MPS)
+                fastest = max(fastest, v)
+                reach = before + table[s0 + w, _LEN] / v
+            sj = s0 + w
+            if reach <= el:  # past the route's end: extrapolated along its last segment
+                d = table[sj, _NEXT_CUM] + v * (el - reach)
+            elif w > 0:
+                d = table[sj, _CUM] + v * (el - before)
+            else:
+                d = d0 + v * (el - before)
+            f = (d - table[sj, _CUM]) / table[sj, _SAFE_LEN] if table[sj, _HAS_LEN] > 0.0 else 0.0
+            fc = min(max(f, 0.0), 1.0)
+            dist[r, k], seg[r, k], frac[r, k] = d, sj, f
+            alt[r, k] = table[sj, _ALT] + fc * (table[sj, _NEXT_ALT] - table[sj, _ALT])
+        while w < n_valid - 1 and begin + reach <= t1 + 1e-6:  # does it leave within the step?
+            w += 1
+            v = max(table[s0 + w, _SPEED] + off, MIN_SPEED_MPS)
+            fastest = max(fastest, v)
+            reach = reach + table[s0 + w, _LEN] / v
+        start[r] = begin
+        if w == n_valid - 1:
+            end[r], exits[r] = min(begin + reach, t1), begin + reach <= t1 + 1e-6
+        else:
+            end[r] = t1
+    return dist, seg, frac, alt, start, end, exits, fastest

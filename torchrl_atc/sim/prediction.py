@@ -18,9 +18,9 @@ partners, capped at :data:`MISS_CAP_M`. Its time is that of the pass that sets i
 
 **How it is made cheap** (issue 28) without changing one value of that:
 
-1. Trajectories are flown as route distances first (no trigonometry, every route walked
-   once); positions on the sphere are computed only where a pair needs them, and at the
-   chunks' ends.
+1. Trajectories are flown as route distances first, by the step's own motion model
+   (:func:`~torchrl_atc.sim.kinematics.walk`: no trigonometry, every route walked once);
+   positions on the sphere are computed only where a pair needs them, and at the chunks' ends.
 2. Over every chunk of the horizon (:data:`CHUNK_S`, a decision step) each aircraft gets a
    straight *track*, from its position at the chunk's first sample to its last, flown at a
    constant rate, and how far it may stray from it at any instant (bounded from the route
@@ -55,7 +55,7 @@ import numba
 import numpy as np
 
 from torchrl_atc.geodesy import EARTH_RADIUS_M
-from torchrl_atc.sim.kinematics import MIN_SPEED_MPS
+from torchrl_atc.sim.kinematics import walk
 from torchrl_atc.sim.proximity import VERTICAL_EPS_M
 from torchrl_atc.sim.routes import TABLE_COLUMNS
 
@@ -129,14 +129,11 @@ def predict(sim, horizon_steps: int, samples_per_step: int, exhaustive: bool = F
 
 
 # ------------------------------------------------------------------------ kernels
-# Each reproduces the floating-point operations of the numpy code it replaces (kinematics.fly,
-# Routes.along, the numpy measurement of a pass), in their order, so that every number comes
-# out as that code computed it.
+# Each reproduces the floating-point operations of the numpy code it replaces (Routes.along,
+# the numpy measurement of a pass), in their order, so that every number comes out as that
+# code computed it; the trajectories are kinematics.walk's, the step's own motion model.
 
-_CUM, _NEXT_CUM, _LEN, _SPEED, _SAFE_LEN, _HAS_LEN, _ALT, _NEXT_ALT, _ENDS, _ANGLE, _SIN = (
-    TABLE_COLUMNS.index(name) for name in ("cum_dist_m", "next_cum_dist_m", "seg_len_m", "seg_speed_mps",
-                                            "safe_len_m", "has_len", "altitude_m", "next_altitude_m", "start_x",
-                                            "seg_angle", "sin_angle"))
+_ENDS, _ANGLE, _SIN = (TABLE_COLUMNS.index(name) for name in ("start_x", "seg_angle", "sin_angle"))
 
 
 @numba.njit(**_JIT)
@@ -146,7 +143,9 @@ def _probe(table, last_point, flight, seg0, dist0, offset, entry, t0, scenario, 
     last point of each flight) and the rows of :func:`predict` (keeping speed for the n
     present aircraft, then each of the n_a agents faster, then slower); ``vertical`` the
     vertical minimum less its rounding slack, negative for the horizontal rule alone."""
-    flown = _walk(table, last_point, flight, seg0, dist0, offset, entry, t0, horizon_s, substeps)
+    dist, seg, frac, alt, start, end, _, _ = walk(table, last_point, flight, seg0, dist0, offset, entry, t0, horizon_s,
+                                                  substeps)
+    flown = (dist, seg, frac, alt, start, end)
     pos = np.empty((len(flight), substeps + 1, 3))  # unit vectors, computed where needed (placed)
     placed = np.zeros((len(flight), substeps + 1), dtype=np.bool_)
     tracks = _tracks(table, flown, len(scenario), n_a, per_chunk, pos, placed)
@@ -169,50 +168,6 @@ def _dot3(x0, x1, x2, y0, y1, y2):
 def _chunk(c, per_chunk, substeps):
     """The first and last sample of chunk ``c``."""
     return c * per_chunk, min((c + 1) * per_chunk, substeps)
-
-
-@numba.njit(**_JIT)
-def _walk(table, last_point, flight, seg0, dist0, offset, entry, t0, horizon_s, substeps):
-    """Every row flown over the horizon: route distance, segment, fraction along it (unclipped)
-    and altitude at every sample [R, S+1], and the part of the horizon it is airborne
-    (start, end [R]): :func:`kinematics.fly` without its window (each route is walked as far as
-    the samples need)."""
-    n_rows = len(flight)
-    dist, frac, alt = np.empty((n_rows, substeps + 1)), np.empty((n_rows, substeps + 1)), np.empty((n_rows, substeps + 1))
-    seg = np.empty((n_rows, substeps + 1), dtype=np.int64)
-    start, end = np.empty(n_rows), np.empty(n_rows)
-    h = horizon_s / substeps
-    for r in range(n_rows):
-        s0, d0, off = seg0[r], dist0[r], offset[r]
-        begin = max(entry[r], t0[r])
-        t1 = t0[r] + horizon_s
-        n_valid = last_point[flight[r]] - s0  # segments from s0 to the route's last one
-        w, v = 0, max(table[s0, _SPEED] + off, MIN_SPEED_MPS)
-        before, reach = 0.0, (table[s0, _NEXT_CUM] - d0) / v  # time to the start and the end of segment s0 + w
-        for k in range(substeps + 1):
-            el = (t0[r] + h * k) - begin
-            while w < n_valid - 1 and reach <= el:
-                w += 1
-                before = reach
-                v = max(table[s0 + w, _SPEED] + off, MIN_SPEED_MPS)
-                reach = before + table[s0 + w, _LEN] / v
-            sj = s0 + w
-            if reach <= el:  # past the route's end: extrapolated along its last segment
-                d = table[sj, _NEXT_CUM] + v * (el - reach)
-            elif w > 0:
-                d = table[sj, _CUM] + v * (el - before)
-            else:
-                d = d0 + v * (el - before)
-            f = (d - table[sj, _CUM]) / table[sj, _SAFE_LEN] if table[sj, _HAS_LEN] > 0.0 else 0.0
-            fc = min(max(f, 0.0), 1.0)
-            dist[r, k], seg[r, k], frac[r, k] = d, sj, f
-            alt[r, k] = table[sj, _ALT] + fc * (table[sj, _NEXT_ALT] - table[sj, _ALT])
-        while w < n_valid - 1 and begin + reach <= t1 + 1e-6:  # does it leave within the horizon?
-            w += 1
-            reach = reach + table[s0 + w, _LEN] / max(table[s0 + w, _SPEED] + off, MIN_SPEED_MPS)
-        start[r] = begin
-        end[r] = min(begin + reach, t1) if w == n_valid - 1 else t1
-    return dist, seg, frac, alt, start, end
 
 
 @numba.njit(inline="always", **_JIT)

@@ -95,8 +95,6 @@ class Simulator:
         self.config = config or SimConfig()
         self.routes = Routes(plans)
         self.n_flights = plans.n_flights
-        self._window = 4
-        """A guess of how many route segments a step spans (see :func:`fly`)."""
         self.observing = True
         """False: steps return the agents' ids but no observation features (faster: what what-if
         rollouts on a :meth:`fork` need, which only count rewards)."""
@@ -164,7 +162,6 @@ class Simulator:
         ids = (rows[:, None] * n_f + np.arange(n_f)).ravel()
         new = object.__new__(Simulator)
         new.config, new.routes, new.n_flights = self.config, self.routes, n_f
-        new._window = self._window
         new.observing = False
         new.n_scenarios = n_b
         new.flight_of = np.tile(np.arange(n_f), n_b)
@@ -364,19 +361,8 @@ class Simulator:
 
     def _fly(self, ids: np.ndarray, offset: np.ndarray) -> Trajectory:
         cfg = self.config
-        traj, self._window = fly(
-            self.routes,
-            self.flight_of[ids],
-            self.dist_m[ids],
-            self.seg[ids],
-            offset,
-            self.entry_s[ids],
-            self._t0(ids),
-            cfg.step_s,
-            cfg.substeps,
-            self._window,
-        )
-        return traj
+        return fly(self.routes, self.flight_of[ids], self.dist_m[ids], self.seg[ids], offset, self.entry_s[ids],
+                   self._t0(ids), cfg.step_s, cfg.substeps)
 
     def _candidate_pairs(self, traj: Trajectory, scenario: np.ndarray, extra_m: float = 0.0):
         """Pairs that may come within R_s during the step: closer than R_s at mid-step plus
