@@ -16,7 +16,7 @@ import pytest
 
 from torchrl_atc import recipes
 from torchrl_atc.cli.main import build_parser, main
-from torchrl_atc.cli.options import parser_for, plain
+from torchrl_atc.console.options import parser_for, plain
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchrl_atc.cli.main import main as cli
-from torchrl_atc.cli.options import parse
+from torchrl_atc.console.options import parse
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.recipes import ablations, kbsf, learning_ablations, paper, ppo
 from torchrl_atc.record import read_steps

@@ -13,8 +13,8 @@ import argparse
 import sys
 
 from torchrl_atc.cli import bench, data_cmd, demo, evaluate_cmd, logs_cmd, sim_cmd, train_cmd
-from torchrl_atc.cli.errors import exit_code
-from torchrl_atc.cli.options import Parser, plain
+from torchrl_atc.console.errors import exit_code
+from torchrl_atc.console.options import Parser, plain
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -34,8 +34,8 @@ from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
 
-from torchrl_atc.cli.errors import exit_code
-from torchrl_atc.cli.options import option, parse
+from torchrl_atc.console.errors import exit_code
+from torchrl_atc.console.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import add_gains, fly_days, score

@@ -26,8 +26,8 @@ import time
 from dataclasses import dataclass
 from functools import partial
 
-from torchrl_atc.cli.errors import exit_code
-from torchrl_atc.cli.options import option, parse
+from torchrl_atc.console.errors import exit_code
+from torchrl_atc.console.options import option, parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.keys import MASK, REWARD
 from torchrl_atc.training import ray_backend

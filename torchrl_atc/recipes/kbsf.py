@@ -27,8 +27,8 @@ from functools import partial
 import torch
 from tqdm import tqdm
 
-from torchrl_atc.cli.errors import exit_code
-from torchrl_atc.cli.options import option, parse
+from torchrl_atc.console.errors import exit_code
+from torchrl_atc.console.options import option, parse
 from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days

@@ -27,8 +27,8 @@ from pathlib import Path
 
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_atc.cli.errors import exit_code
-from torchrl_atc.cli.options import option, parse
+from torchrl_atc.console.errors import exit_code
+from torchrl_atc.console.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.envs import ATCEnv

@@ -25,8 +25,8 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from torchrl_atc.cli.errors import exit_code
-from torchrl_atc.cli.options import option, parse
+from torchrl_atc.console.errors import exit_code
+from torchrl_atc.console.options import option, parse
 from torchrl_atc.data import ensure_default_source
 from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation.compare import evaluate

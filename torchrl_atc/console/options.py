@@ -72,7 +72,7 @@ def _list_of(convert):
 
 class Parser(argparse.ArgumentParser):
     """An argument parser whose mistakes are one line, ``PROG: error: MESSAGE (see PROG --help)``,
-    like every other error a user can fix (:mod:`torchrl_atc.cli.errors`); its sub-commands'
+    like every other error a user can fix (:mod:`torchrl_atc.console.errors`); its sub-commands'
     parsers are of the same kind."""
 
     def error(self, message: str):
