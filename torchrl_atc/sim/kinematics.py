@@ -51,7 +51,6 @@ class Trajectory:
         left: [N] the aircraft reached its last point during the step.
         mean_speed_mps: [N] distance flown over time airborne during the step (the
             current speed for an aircraft airborne for no time at all).
-            These four are None for a trajectory flown without its summary (:func:`fly`).
         max_speed_mps: the fastest any of them flies during the step.
     """
 
@@ -62,10 +61,10 @@ class Trajectory:
     altitude_m: np.ndarray
     start_s: np.ndarray
     end_s: np.ndarray
-    dist_m: np.ndarray | None
-    seg: np.ndarray | None
-    left: np.ndarray | None
-    mean_speed_mps: np.ndarray | None
+    dist_m: np.ndarray
+    seg: np.ndarray
+    left: np.ndarray
+    mean_speed_mps: np.ndarray
     sample_frac: np.ndarray
     max_speed_mps: float
 
@@ -109,27 +108,21 @@ def fly(
     t0_s: np.ndarray,
     step_s: float,
     substeps: int,
-    summary: bool = True,
 ) -> Trajectory:
     """Fly N aircraft from their times ``t0_s`` [N] for one step.
 
     ``dist_m``/``seg`` are each aircraft's state at ``t0_s`` (distance 0 on the first
     segment for an aircraft that enters during the step, at ``entry_s``). Each scenario
-    has its own clock, hence one ``t0_s`` per aircraft. ``summary`` False leaves out the
-    step's end state (``dist_m``, ``seg``, ``left``, ``mean_speed_mps`` are None).
+    has its own clock, hence one ``t0_s`` per aircraft.
     """
     d_j, seg_j, along, alt, start, end, exits, fastest = walk(
         routes.table, routes.last_point, np.asarray(flight), np.asarray(seg), np.asarray(dist_m, dtype=np.float64),
         np.asarray(offset_mps, dtype=np.float64), np.asarray(entry_s, dtype=np.float64),
         np.asarray(t0_s, dtype=np.float64), float(step_s), int(substeps))
-    left = dist_end = mean_speed = seg_end = None
-    if summary:
-        left = exits
-        dist_end = np.minimum(d_j[:, -1], routes.total_dist_m[flight])
-        airborne = end - start
-        current = speed_mps(routes, seg, offset_mps)
-        mean_speed = np.where(airborne > 0, (dist_end - dist_m) / np.where(airborne > 0, airborne, 1.0), current)
-        seg_end = seg_j[:, -1]
+    dist_end = np.minimum(d_j[:, -1], routes.total_dist_m[flight])
+    airborne = end - start
+    current = speed_mps(routes, seg, offset_mps)
+    mean_speed = np.where(airborne > 0, (dist_end - dist_m) / np.where(airborne > 0, airborne, 1.0), current)
     return Trajectory(
         routes=routes,
         t0_s=t0_s,
@@ -139,8 +132,8 @@ def fly(
         start_s=start,
         end_s=end,
         dist_m=dist_end,
-        seg=seg_end,
-        left=left,
+        seg=seg_j[:, -1],
+        left=exits,
         mean_speed_mps=mean_speed,
         sample_frac=along,
         max_speed_mps=float(fastest),
