@@ -167,9 +167,9 @@ def test_an_aircraft_flies_the_same_whatever_else_is_flown_with_it(elsa):
 @pytest.mark.parametrize("vertical_rule", [True, False])
 def test_pruned_prediction_equals_the_exhaustive_measurement(elsa, vertical_rule):
     # 16 scenarios at once up to the morning peak, random speed changes (agents at the edges of
-    # their band among them): the bounds skip most pairs and chunks, and every predicted feature
-    # comes out the same to the bit as measuring every pair of a scenario in every interval; the
-    # observation reports it
+    # their band among them): whatever pairs and chunks the bounds skip (what that saves is
+    # bench sim's figure, not this test's), every predicted feature comes out the same to the
+    # bit as measuring every pair of a scenario in every interval; the observation reports it
     from torchrl_atc.keys import LOCAL_FEATURES
     from torchrl_atc.sim.prediction import predict
 
