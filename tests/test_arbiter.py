@@ -12,7 +12,7 @@ from torchrl_atc.keys import MASK, PLAN
 from torchrl_atc.modules.ensemble import (ARBITER_ACTION, DEEP_ACTION, KBSF_ACTION, PlannerArbiter, prefer_kbsf,
                                           teacher_targets)
 from torchrl_atc.modules.ppo import categorical_actor, mlp
-from torchrl_atc.recipes import arbiter
+from torchrl_atc.recipes import arbiter, configs
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
 
@@ -68,7 +68,7 @@ def taught(trained):
 def test_quick_taught_arbitrator_predicts_the_teacher_on_days_it_has_not_seen(taught):
     _, summary = taught
     rounds = summary["rounds"]
-    assert len(rounds) == arbiter.QUICK["rounds"] and rounds[-1]["rows"] > rounds[0]["rows"] > 1000
+    assert len(rounds) == configs.ARBITER_QUICK["rounds"] and rounds[-1]["rows"] > rounds[0]["rows"] > 1000
     later = rounds[-1]
     # better than always naming the commoner choice of that round's teacher (measured: 0.84 against 0.56)
     assert later["teacher_agreement"] > max(later["labelled_deep_share"], 1 - later["labelled_deep_share"]) + 0.05
@@ -77,18 +77,18 @@ def test_quick_taught_arbitrator_predicts_the_teacher_on_days_it_has_not_seen(ta
 def test_quick_taught_arbitrator_keeps_the_confidence_validation_picked(taught):
     run, summary = taught
     scores = {tau: summary["validation"][f"confidence {tau:g}"]["reward_per_aircraft"]
-              for tau in arbiter.QUICK["confidences"]}
+              for tau in configs.ARBITER_QUICK["confidences"]}
     assert summary["confidence"] == max(scores, key=scores.get)
     saved = checkpoint.load(run.checkpoint)
-    assert saved["confidence"] == summary["confidence"] and saved["rounds"] == arbiter.QUICK["rounds"]
-    assert set(summary["validation_vs_kbsf"]) == {f"confidence {tau:g}" for tau in arbiter.QUICK["confidences"]}
+    assert saved["confidence"] == summary["confidence"] and saved["rounds"] == configs.ARBITER_QUICK["rounds"]
+    assert set(summary["validation_vs_kbsf"]) == {f"confidence {tau:g}" for tau in configs.ARBITER_QUICK["confidences"]}
 
 
 def test_evaluation_flies_the_taught_arbitrator_with_its_confidence(taught, trained):
     # the registry's ensemble_taught, flown on the validation days that picked τ, scores what the
     # recipe measured at that τ: the checkpoint carries it
     _, summary = taught
-    n = arbiter.QUICK["validation_scenarios"]
+    n = configs.ARBITER_QUICK["validation_scenarios"]
     row = fly_method(arbiter.NAME, Target("medium", "validation", tuple(range(n)), trained[0], "elsa"))
     assert row["reward_per_aircraft"] == pytest.approx(summary["validation"][arbiter.NAME]["reward_per_aircraft"])
     if summary["confidence"] != 0.5:

@@ -4,6 +4,7 @@ parser is built without importing torch."""
 
 import argparse
 import importlib
+import os
 import pkgutil
 import re
 import shutil
@@ -43,6 +44,8 @@ def every_parser():
     yield from parsers(build_parser())
     for info in pkgutil.iter_modules(recipes.__path__):
         module = importlib.import_module(f"torchrl_atc.recipes.{info.name}")
+        if not hasattr(module, "main"):
+            continue  # configs: the recipes' settings
         yield f"python -m {module.__name__}", recipe_parser(module)
 
 
@@ -142,7 +145,7 @@ def test_the_parser_is_built_without_importing_torch():
 def test_a_wheel_of_the_tree_holds_the_recipes_and_the_command(tmp_path):
     tree = tmp_path / "tree"
     tree.mkdir()
-    for name in ("pyproject.toml", "README.md"):
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy(REPO / name, tree / name)
     shutil.copytree(REPO / "torchrl_atc", tree / "torchrl_atc", ignore=shutil.ignore_patterns("__pycache__"))
     done = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
@@ -151,7 +154,7 @@ def test_a_wheel_of_the_tree_holds_the_recipes_and_the_command(tmp_path):
     (wheel,) = (tmp_path / "dist").glob("torchrl_atc-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     expected = {f"torchrl_atc/recipes/{info.name}.py" for info in pkgutil.iter_modules(recipes.__path__)}
-    assert len(expected) == 7 and expected | {"torchrl_atc/recipes/__init__.py"} <= names
+    assert len(expected) == 8 and expected | {"torchrl_atc/recipes/__init__.py"} <= names
     entry_points = next(n for n in names if n.endswith(".dist-info/entry_points.txt"))
     assert "torchrl-atc = torchrl_atc.cli.main:main" in zipfile.ZipFile(wheel).read(entry_points).decode()
 
@@ -184,3 +187,34 @@ def test_bench_sim_times_the_probe_on_and_off_and_a_batch_against_its_first_day(
     assert f["prediction_share"] == pytest.approx(1 - f["day_seconds_without_prediction"] / f["day_seconds"])
     assert f["speedup_vs_batch1"] == pytest.approx(f["aircraft_steps_per_s"] / f["batch1_aircraft_steps_per_s"])
     assert f["speedup_vs_batch1_without_prediction"] > 0 and f["batch1_with_over_without_prediction"] > 0
+
+
+@pytest.mark.parametrize("argv", [["train", "ppo", "--help"], ["train", "kbsf", "--widths", "x"], ["paper", "--help"],
+                                  ["train", "ensemble_taught", "--source", "so6:atlantis"],
+                                  ["train", "ddmarl", "--source", "nowhere.dat"]])
+def test_a_recipe_answers_help_and_refuses_mistakes_before_torch_is_imported(argv, tmp_path):
+    code = ("import sys; from torchrl_atc.cli.main import main\n"
+            f"try: main({argv!r})\nexcept SystemExit: pass\n"
+            "print(sorted(m for m in ('torch', 'tensordict', 'torchrl') if m in sys.modules), file=sys.stderr)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=REPO,
+                          env={**os.environ, "TORCHRL_ATC_DATA": str(tmp_path)})
+    assert done.returncode == 0 and done.stderr.strip().endswith("[]"), done.stderr
+    assert ("usage: " in done.stdout) if "--help" in argv else (f"torchrl-atc {' '.join(argv[:2])}: error: " in done.stderr)
+
+
+def test_the_recipes_settings_offer_exactly_what_the_lower_layers_implement():
+    from torchrl_atc.modules.kbsf import FEATURE_SETS as KBSF_FEATURE_SETS
+    from torchrl_atc.objectives.kbsf import width_grid
+    from torchrl_atc.recipes import arbiter, configs
+    from torchrl_atc.sim.config import REWARD_PRESETS
+    from torchrl_atc.sim.planning import HORIZON
+    from torchrl_atc.training import methods
+    from torchrl_atc.training.devices import DEVICES
+    from torchrl_atc.training.metrics import LOGGERS
+
+    assert configs.REWARD_PRESETS == tuple(REWARD_PRESETS)
+    assert configs.PPO_METHODS == methods.PPO_METHODS and configs.PPO_FEATURE_SETS == tuple(methods.FEATURE_SETS)
+    assert configs.KBSF_FEATURE_SETS == tuple(KBSF_FEATURE_SETS)
+    assert configs.LOGGERS == tuple(LOGGERS) and configs.DEVICES == DEVICES
+    assert configs.PAPER_WIDTHS == width_grid().tolist() and configs.PLANNER_HORIZON == HORIZON
+    assert arbiter.NAME == "ensemble_taught" and arbiter.Config is configs.ArbiterConfig

@@ -15,7 +15,7 @@ from torchrl_atc.modules.ensemble import (ARBITER_ACTION, DEEP_ACTION, DIFFER, K
                                           policy_terms_where_differ, prefer_kbsf)
 from torchrl_atc.modules.ppo import (KEYS, aircraft_transitions, categorical_actor, minibatch_keys, mlp,
                                      normalise_advantage, ppo_loss, shared_actor, shared_critic)
-from torchrl_atc.recipes import ppo
+from torchrl_atc.recipes import configs, ppo
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
 from torchrl_atc.training.metrics import DayTotals
@@ -157,7 +157,7 @@ def _validation(summary: dict, method: str) -> float:
 
 def test_quick_ppo_beats_random_on_validation(trained, random_reward):
     _, summaries = trained
-    assert summaries["ppo"]["frames"] >= ppo.QUICK["frames"]
+    assert summaries["ppo"]["frames"] >= configs.PPO_QUICK["frames"]
     assert _validation(summaries["ppo"], "ppo") > random_reward + 0.04 * abs(random_reward)  # measured: about -640
 
 

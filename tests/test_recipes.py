@@ -11,33 +11,33 @@ import torch
 from torchrl_atc.cli.main import main as cli
 from torchrl_atc.console.options import parse
 from torchrl_atc.modules.kbsf import KBSFPolicy
-from torchrl_atc.recipes import ablations, kbsf, learning_ablations, paper, ppo
+from torchrl_atc.recipes import ablations, configs, kbsf, learning_ablations, ppo
 from torchrl_atc.record import read_steps
 from torchrl_atc.sim.config import REWARD_PRESETS, SimConfig
 from torchrl_atc.training.checkpoint import RunDir
 
 
 def test_kbsf_recipe_quick(trained):
-    # the paper recipe's quick KBSF run: kbsf.fit with kbsf.QUICK on the ELSA day, what
+    # the paper recipe's quick KBSF run: kbsf.fit with configs.KBSF_QUICK on the ELSA day, what
     # `torchrl-atc train kbsf --quick` runs (the options' parsing is tested below)
     runs, summaries = trained
     run = RunDir(runs, "kbsf", "medium")
     summary = summaries["kbsf"]
     policy = KBSFPolicy.load(run.policy)
     grid = json.loads(run.grid.read_text())
-    assert [g["width"] for g in grid] == kbsf.QUICK["widths"]
+    assert [g["width"] for g in grid] == configs.KBSF_QUICK["widths"]
     best = max(grid, key=lambda g: g["validation_reward_per_aircraft"])
     assert summary["best_width"] == best["width"] == pytest.approx(float(policy.width))
     scores = summary["validation_reward_per_aircraft"]
     assert scores["local_search"] > scores["baseline"]
-    assert summary["samples"] == kbsf.QUICK["samples"]
+    assert summary["samples"] == configs.KBSF_QUICK["samples"]
     assert run.scalars("validation_reward_per_aircraft") is not None  # TorchRL's CSV logger wrote the grid
     assert torch.isfinite(policy.q).all()
 
 
 def test_recipe_options_come_from_the_config_with_help_and_presets(capsys):
-    cfg = parse(kbsf.Config, ["--quick", "--states", "77", "--widths", "0.5,2"], presets={"quick": (kbsf.QUICK, "q")})
-    assert (cfg.samples, cfg.states, cfg.widths) == (kbsf.QUICK["samples"], 77, [0.5, 2.0])  # explicit wins
+    cfg = parse(kbsf.Config, ["--quick", "--states", "77", "--widths", "0.5,2"], presets={"quick": (configs.KBSF_QUICK, "q")})
+    assert (cfg.samples, cfg.states, cfg.widths) == (configs.KBSF_QUICK["samples"], 77, [0.5, 2.0])  # explicit wins
     with pytest.raises(SystemExit):
         kbsf.main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
@@ -141,7 +141,7 @@ def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):
                            "ensemble", "ensemble_taught"]
     assert set(table["ensemble_taught"]["arbitration"]) == {"kbsf", "deep_marl"}  # flown as an ensemble
     unavoidable = results["unavoidable_losses_of_separation"]
-    assert len(unavoidable) == paper.QUICK["episodes"]
+    assert len(unavoidable) == configs.PAPER_QUICK["episodes"]
     for row in table.values():  # no policy goes below what no speed choice can prevent
         assert all(los >= u for los, u in zip(row["losses_of_separation_per_scenario"], unavoidable))
     assert table["planner"]["reward_per_aircraft"] > table["local_search"]["reward_per_aircraft"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from torchrl_atc import __version__
 from torchrl_atc.cli import bench, data_cmd, demo, evaluate_cmd, logs_cmd, sim_cmd, train_cmd
 from torchrl_atc.console.errors import exit_code
 from torchrl_atc.console.options import Parser, plain
@@ -19,6 +20,8 @@ from torchrl_atc.console.options import Parser, plain
 
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="torchrl-atc", description=plain(__doc__.splitlines()[0]))
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}",
+                        help="print the version and exit")
     parser.add_argument(
         "--data-dir", default=None, help="where the real data lives (default: $TORCHRL_ATC_DATA or a user cache dir)"
     )
@@ -31,11 +34,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, forwarded = parser.parse_known_args(argv)
+    # the command's own name prefixes its errors, as its parser's do: "torchrl-atc train ppo: error: ..."
+    command = getattr(args, "prog", None) or " ".join(
+        filter(None, (parser.prog, args.group, getattr(args, "command", None))))
     if forwarded and not getattr(args, "forward", False):
-        command = " ".join(filter(None, (parser.prog, args.group, getattr(args, "command", None))))
         parser.exit(2, f"{command}: error: unrecognized arguments: {' '.join(forwarded)} (see {command} --help)\n")
     args.forwarded = forwarded
-    return exit_code("torchrl-atc", args.func, args)
+    return exit_code(command, args.func, args)
 
 
 if __name__ == "__main__":

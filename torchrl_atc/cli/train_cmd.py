@@ -3,11 +3,13 @@ run from the installed package.
 
 Everything after the command goes to the recipe's own parser (``torchrl-atc train ppo
 --help`` lists its options), so each option is defined once, in the recipe's config. The
-recipes are imported when the command runs, not when the parser is built: they import torch.
+command line is read and checked with the recipes' settings (:mod:`torchrl_atc.recipes.configs`,
+torch-free) before a recipe is imported, so ``--help`` and every refused option answer at once.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 
 from torchrl_atc.data.paths import ENV_VAR
@@ -36,9 +38,16 @@ def register(groups) -> None:
 
 
 def _run(args) -> int:
-    from torchrl_atc.recipes import arbiter, kbsf, paper, ppo  # here, not at parser build: they import torch
+    from torchrl_atc.console.options import parse
+    from torchrl_atc.data.sources import check_source
+    from torchrl_atc.recipes import configs
 
     if args.data_dir:  # the recipes, and the simulator servers they start, read the data directory from here
         os.environ[ENV_VAR] = args.data_dir
-    recipe = {"kbsf": kbsf, "ppo": ppo, "arbiter": arbiter, "paper": paper}[args.recipe]
+    # --help, a refused option and a bad --source answer before the recipe (and torch) is imported
+    settings, presets = configs.RECIPES[args.recipe]
+    cfg = parse(settings, args.forwarded, configs.description(args.recipe), presets, prog=args.prog, fixed=args.fixed)
+    if getattr(cfg, "source", None):
+        check_source(cfg.source)
+    recipe = importlib.import_module(f"torchrl_atc.recipes.{args.recipe}")
     return recipe.main(args.forwarded, prog=args.prog, **args.fixed)

@@ -42,11 +42,7 @@ def load_source(spec: str, data_dir: str | Path | None = None, **opts) -> Flight
         DataFormatError: the file is malformed.
     """
     kind, path, opts = _resolve(spec, data_dir, opts)
-    if not path.is_file():
-        what = {"elsa": "ELSA M1 flight-plan", "so6": "so6 traffic"}[kind]
-        raise MissingDataError(
-            f"source {spec!r} needs the {what} file {path}, which is not there: run `torchrl-atc data fetch` "
-            f"(data directory: {resolve_data_dir(data_dir)}; choose another with --data-dir or $TORCHRL_ATC_DATA)")
+    _require(spec, kind, path, data_dir)
     stat = path.stat()
     return _load(kind, str(path.resolve()), stat.st_mtime_ns, stat.st_size, tuple(sorted(opts.items())))
 
@@ -54,6 +50,23 @@ def load_source(spec: str, data_dir: str | Path | None = None, **opts) -> Flight
 def source_file(spec: str, data_dir: str | Path | None = None) -> Path:
     """The file a source spec names (not opened: it may not exist); raises ValueError for a bad spec."""
     return _resolve(spec, data_dir, {})[1]
+
+
+def check_source(spec: str, data_dir: str | Path | None = None) -> Path:
+    """The file a source spec names, after the checks :func:`load_source` makes before reading
+    it (the spec, the region, the file's presence), so that a command refuses a bad
+    ``--source`` before it loads anything heavy."""
+    kind, path, _ = _resolve(spec, data_dir, {})
+    _require(spec, kind, path, data_dir)
+    return path
+
+
+def _require(spec: str, kind: str, path: Path, data_dir) -> None:
+    if not path.is_file():
+        what = {"elsa": "ELSA M1 flight-plan", "so6": "so6 traffic"}[kind]
+        raise MissingDataError(
+            f"source {spec!r} needs the {what} file {path}, which is not there: run `torchrl-atc data fetch` "
+            f"(data directory: {resolve_data_dir(data_dir)}; choose another with --data-dir or $TORCHRL_ATC_DATA)")
 
 
 def default_source(data_dir: str | Path | None = None) -> str:

@@ -42,14 +42,14 @@ import copy
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from torchrl_atc.console.errors import exit_code
-from torchrl_atc.console.options import option, parse
+from torchrl_atc.console.options import parse
 from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.evaluation.scoring import paired
@@ -57,54 +57,16 @@ from torchrl_atc.keys import ACTIONS, SPEED_UP
 from torchrl_atc.modules import ensemble
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.modules.reference import ScheduledBaseline
-from torchrl_atc.sim.config import REWARD_PRESETS
-from torchrl_atc.sim.planning import HORIZON
+from torchrl_atc.recipes.configs import ARBITER_NAME as NAME, ARBITER_PRESETS as PRESETS, ArbiterConfig as Config
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.training.metrics import LOGGERS
 
 PROG = "python -m torchrl_atc.recipes.arbiter"
-NAME = "ensemble_taught"
 TEACHER_BASE = ACTIONS[SPEED_UP]
 """The teacher weighs its plans against "speed up" every step: the constant KBSF mostly follows."""
 NORM_SCENARIOS = 4
 """Training scenarios of the random-policy rollouts that fit the KBSF state's observation norm
 (the PPO recipe's default ``--scenarios-per-env``, so both ensembles normalise alike)."""
-
-
-@dataclass
-class Config:
-    """Teaching settings."""
-
-    source: str | None = option(None, "traffic: elsa, so6, so6:REGION or a file "
-                                      "(default: elsa when its file is in the data dir, else so6:italy)")
-    reward: str = option("medium", "reward preset: high, medium, low or conflict_only", choices=tuple(REWARD_PRESETS))
-    runs: str = option("logs", f"folder of the runs: this one goes to <runs>/{NAME}/<reward>/")
-    kbsf: str | None = option(None, "the KBSF policy (default: <runs>/kbsf/<reward>/kbsf.pt)")
-    deep: str | None = option(None, "the deep MARL checkpoint (default: <runs>/ppo/<reward>/checkpoint.pt)")
-    rounds: int = option(4, "DAgger rounds: round 0 flies with the teacher arbitrating, later ones with the "
-                            "arbitrator learnt so far", at_least=1)
-    days: int = option(8, "training scenarios flown per round (whole days, at once; new ones every round, "
-                          "drawn by --seed)",
-                       at_least=1)
-    horizon: int = option(HORIZON, "the teacher's look-ahead in steps (4 min each)", at_least=1)
-    epochs: int = option(20, "passes over every row so far after each round", at_least=1)
-    minibatch: int = option(512, "rows (aircraft-steps) per gradient step", at_least=1)
-    lr: float = option(1e-3, "Adam learning rate", above=0)
-    confidences: list[float] = option([0.5, 0.9, 0.97, 0.99, 0.995, 0.999],
-                                      "the τ to pick from on validation, comma-separated: deep MARL acts where "
-                                      "the arbitrator gives it a probability above τ", above=0, at_most=0.9999)
-    validation_scenarios: int = option(8, "validation scenarios that pick τ", at_least=1,
-                                       at_most=SPLITS["validation"][1])
-    seed: int = option(0, "seed of everything random")
-    threads: int = option(1, "torch threads (the simulator servers run in processes of their own)", at_least=1)
-    logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
-                                "package installed", choices=tuple(LOGGERS))
-
-
-QUICK = dict(rounds=2, days=1, epochs=10, confidences=[0.5, 0.99], validation_scenarios=2)
-"""The budget of ``--quick``: about a minute (78 s on a 2-core AMD EPYC)."""
-PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
 
 def train(cfg: Config) -> dict:

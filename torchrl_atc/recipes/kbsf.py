@@ -21,60 +21,24 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from functools import partial
 
 import torch
 from tqdm import tqdm
 
 from torchrl_atc.console.errors import exit_code
-from torchrl_atc.console.options import option, parse
-from torchrl_atc.data.scenarios import SPLITS
+from torchrl_atc.console.options import parse
 from torchrl_atc.envs import ATCEnv
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
-from torchrl_atc.modules.kbsf import FEATURE_SETS
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, Perturbed, ScheduledBaseline
-from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions, width_grid
-from torchrl_atc.sim.config import REWARD_PRESETS
+from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions
+from torchrl_atc.recipes.configs import KBSF_PRESETS as PRESETS, KBSFConfig as Config
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.training.metrics import LOGGERS
 
 PROG = "python -m torchrl_atc.recipes.kbsf"
-
-
-@dataclass
-class Config:
-    """KBSF settings; the paper's budget by default."""
-
-    source: str | None = option(None, "traffic: elsa, so6, so6:REGION or a file "
-                                      "(default: elsa when its file is in the data dir, else so6:italy)")
-    reward: str = option("medium", "reward preset: high, medium, low or conflict_only", choices=tuple(REWARD_PRESETS))
-    runs: str = option("logs", "folder of the runs: this one goes to <runs>/kbsf/<reward>/")
-    samples: int = option(600_000, "random-policy aircraft transitions to fit on (the paper's)", at_least=1)
-    states: int = option(1000, "representative states, by k-means (the paper's)", at_least=1)
-    widths: list[float] = option(width_grid().tolist(), "kernel widths to search, in standardised units "
-                                                        "(the paper's grid from 0.001 to 1000)", above=0)
-    validation_scenarios: int = option(4, "validation scenarios that score each width", at_least=1,
-                                     at_most=SPLITS["validation"][1])
-    collect_scenarios: int = option(16, "scenarios stepped at once while collecting", at_least=1)
-    features: str = option("compact", "the state KBSF works on: compact (lateness, speed offset, distance to go "
-                                      "and the predicted closest pass) or raw (the paper's local and neighbour features)",
-                           choices=tuple(FEATURE_SETS))
-    behaviour: str = option("random", "the policy that samples transitions: random, or speed_up / local_search "
-                                      "with a random action at --epsilon of the aircraft-steps",
-                            choices=("random", "speed_up", "local_search"))
-    epsilon: float = option(0.5, "share of random actions of a speed_up or local_search behaviour", at_least=0,
-                           at_most=1)
-    seed: int = option(0, "seed of everything random")
-    logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
-                                "package installed", choices=tuple(LOGGERS))
-
-
-QUICK = dict(samples=40_000, states=150, widths=[1.0, 3.0, 10.0], validation_scenarios=2, collect_scenarios=8)
-"""The budget of ``--quick``: about a minute."""
-PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
 
 def fit(cfg: Config) -> dict:

@@ -36,7 +36,7 @@ from torchrl_atc.evaluation import fly_days, score
 from torchrl_atc.evaluation.scoring import paired
 from torchrl_atc.keys import ACTIONS
 from torchrl_atc.modules.kbsf import KBSFPolicy
-from torchrl_atc.recipes import kbsf, ppo  # the sibling recipes
+from torchrl_atc.recipes import configs, kbsf, ppo  # the sibling recipes and their settings
 from torchrl_atc.sim.config import REWARD_PRESETS
 from torchrl_atc.training import methods
 from torchrl_atc.training.checkpoint import RunDir
@@ -95,14 +95,14 @@ def train_and_fly(recipe: str, variant: Variant, seed: int, cfg: Config, source:
     scenarios = list(range(cfg.validation_scenarios))
     common = dict(source=source, reward=cfg.reward, runs=str(runs), seed=seed)
     if recipe == "kbsf":
-        budget = dict(kbsf.QUICK) if cfg.quick else {}
+        budget = dict(configs.KBSF_QUICK) if cfg.quick else {}
         kbsf.fit(replace(kbsf.Config(**common, **budget), **dict(variant.changes)))
         env = ATCEnv(source, split="validation", scenarios=scenarios, num_scenarios=len(scenarios), reward=cfg.reward,
                      backend="inproc")
         policy = KBSFPolicy.load(RunDir(runs, "kbsf", cfg.reward).policy)
         n_flights = env.layout["flights"]
     else:
-        budget = dict(ppo.QUICK) if cfg.quick else {}
+        budget = dict(configs.PPO_QUICK) if cfg.quick else {}
         train_cfg = replace(ppo.Config(**common, **budget), **dict(variant.changes))
         ppo.train(train_cfg)
         run = RunDir(runs, train_cfg.method, cfg.reward)

@@ -22,17 +22,17 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from torchrl_atc.console.errors import exit_code
-from torchrl_atc.console.options import option, parse
+from torchrl_atc.console.options import parse
 from torchrl_atc.data import ensure_default_source
-from torchrl_atc.data.scenarios import SPLITS
 from torchrl_atc.evaluation.compare import evaluate
 from torchrl_atc.evaluation.registry import TABLE_METHODS, check_target
 from torchrl_atc.evaluation.report import markdown, write
-from torchrl_atc.recipes import arbiter, kbsf, ppo  # the sibling recipes
+from torchrl_atc.recipes import arbiter, configs, kbsf, ppo  # the sibling recipes and their settings
+from torchrl_atc.recipes.configs import PaperConfig as Config
 from torchrl_atc.record import RolloutRecorder
 from torchrl_atc.training.jobs import run_all
 
@@ -46,35 +46,13 @@ PAPER_GAINS = {
 """Gains over the baseline reported by Ghosh et al. (2020), in percent."""
 
 
-@dataclass
-class Config:
-    """The pipeline's settings: the full plan by default."""
-
-    presets: list[str] = option(["high", "medium", "low"], "fuel presets, comma-separated")
-    episodes: int = option(30, "test scenarios every method flies (the paper's 30)", at_least=1,
-                           at_most=SPLITS["test"][1])
-    ppo_frames: int | None = option(None, "environment steps of each PPO-trained method (default: the recipe's)",
-                                     at_least=1)
-    out: str = option("logs/paper", "where the runs, the table, the figures and the rollouts go")
-    data_dir: str | None = option(None, "the data directory (default: $TORCHRL_ATC_DATA or the user cache)")
-    seed: int = option(0, "seed of everything random")
-    quick: bool = option(False, "medium fuel, the recipes' quick budgets and 4 test scenarios (the README's main command)")
-    jobs: int = option(2, "trainings, then evaluations, run at once, each in a process of its own with its own "
-                          "simulator server (the ensembles wait for the KBSF and ppo runs they arbitrate); every run "
-                          "is seeded, so the results do not depend on it; 1: one after the other in this process",
-                       at_least=1)
-
-
-QUICK = dict(presets=["medium"], episodes=4)
-"""What ``--quick`` changes here; each recipe's own ``QUICK`` sets its budget."""
-QUICK_LEAVES_OUT = ("planner_speed_up",)
 """References ``--quick`` does not fly: the second planner costs about a minute on 4 scenarios."""
 
 
 def run(cfg: Config, command: str) -> dict:
     """Train every method of every preset, evaluate them all on the test scenarios, report."""
     if cfg.quick:
-        cfg = replace(cfg, **QUICK)
+        cfg = replace(cfg, **configs.PAPER_QUICK)
     check_target(cfg.presets, "test", cfg.episodes)  # before hours of training, not after
     start = time.perf_counter()
     source = ensure_default_source(cfg.data_dir)
@@ -87,7 +65,7 @@ def run(cfg: Config, command: str) -> dict:
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
-        methods = [m for m in TABLE_METHODS if not (cfg.quick and m in QUICK_LEAVES_OUT)]
+        methods = [m for m in TABLE_METHODS if not (cfg.quick and m in configs.PAPER_QUICK_LEAVES_OUT)]
         results = evaluate(methods, cfg.presets, "test", cfg.episodes, out, source, cfg.seed,
                            recorder, record="ensemble", jobs=cfg.jobs)
     minutes = (time.perf_counter() - start) / 60
@@ -106,13 +84,13 @@ def _trainings(cfg: Config, preset: str, source: str, out: Path) -> dict:
     """One preset's trainings, in the order they run one at a time: name: (recipe, its
     settings, the trainings it reads: each ensemble the KBSF and ppo runs it arbitrates)."""
     common = dict(source=source, reward=preset, runs=str(out), seed=cfg.seed)
-    budget = dict(ppo.QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
+    budget = dict(configs.PPO_QUICK if cfg.quick else {}) | ({"frames": cfg.ppo_frames} if cfg.ppo_frames else {})
     return {
-        "kbsf": (kbsf.fit, kbsf.Config(**common, **(kbsf.QUICK if cfg.quick else {})), ()),
+        "kbsf": (kbsf.fit, kbsf.Config(**common, **(configs.KBSF_QUICK if cfg.quick else {})), ()),
         "ppo": (ppo.train, ppo.Config(method="ppo", **common, **budget), ()),
         "ddmarl": (ppo.train, ppo.Config(method="ddmarl", **common, **budget), ()),
         "ensemble": (ppo.train, ppo.Config(method="ensemble", **common, **budget), ("kbsf", "ppo")),
-        arbiter.NAME: (arbiter.train, arbiter.Config(**common, **(arbiter.QUICK if cfg.quick else {})),
+        arbiter.NAME: (arbiter.train, arbiter.Config(**common, **(configs.ARBITER_QUICK if cfg.quick else {})),
                        ("kbsf", "ppo")),
     }
 

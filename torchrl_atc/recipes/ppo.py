@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from functools import partial
 
 import torch
@@ -38,83 +38,19 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from torchrl_atc.console.errors import exit_code
-from torchrl_atc.console.options import option, parse
-from torchrl_atc.data.scenarios import SPLITS
+from torchrl_atc.console.options import parse
 from torchrl_atc.evaluation import add_gains, fly_days, score
 from torchrl_atc.keys import MASK
 from torchrl_atc.modules import ensemble
 from torchrl_atc.modules.ppo import aircraft_transitions, minibatch_keys, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
-from torchrl_atc.sim.config import REWARD_PRESETS
+from torchrl_atc.recipes.configs import PPO_PRESETS as PRESETS, PPOConfig as Config
 from torchrl_atc.training import checkpoint, methods, ray_backend
 from torchrl_atc.training.checkpoint import RunDir
-from torchrl_atc.training.metrics import LOGGERS, DayTotals, batch_metrics
-from torchrl_atc.training.devices import DEVICES, learner_device
+from torchrl_atc.training.metrics import DayTotals, batch_metrics
+from torchrl_atc.training.devices import learner_device
 
 PROG = "python -m torchrl_atc.recipes.ppo"
-
-
-@dataclass
-class Config:
-    """Training settings; the paper's where it gives them (lr, clip, γ, minibatch)."""
-
-    method: str = option("ppo", "what to train: ppo (the paper's deep MARL), ddmarl (Brittain & Wei) or "
-                                "ensemble (the arbitrator over KBSF and ppo)", choices=methods.PPO_METHODS)
-    source: str | None = option(None, "traffic: elsa, so6, so6:REGION or a file "
-                                      "(default: elsa when its file is in the data dir, else so6:italy)")
-    reward: str = option("medium", "reward preset: high, medium, low or conflict_only", choices=tuple(REWARD_PRESETS))
-    runs: str = option("logs", "folder of the runs: this one goes to <runs>/<method>/<reward>/")
-    kbsf: str | None = option(None, "ensemble: the KBSF policy (default: <runs>/kbsf/<reward>/kbsf.pt)")
-    deep: str | None = option(None, "ensemble: the deep MARL checkpoint (default: <runs>/ppo/<reward>/checkpoint.pt)")
-    features: str = option("all", "ppo's observation: all features; straight (without the closest passes predicted "
-                                  "along the flight plans); paper (the paper's state)",
-                           choices=tuple(methods.FEATURE_SETS))
-    scenarios_per_env: int = option(4, "scenarios each environment steps at once", at_least=1)
-    workers: int = option(1, "collector workers, each with its own simulator server", at_least=1)
-    backend: str = option("local", "where the collectors run: local (processes of this machine, each spawning "
-                                   "its server) or ray (TorchRL's RayCollector: Ray actors on the cluster's nodes, "
-                                   "each connecting to a server over tcp; weights pushed after each update)",
-                          choices=("local", "ray"))
-    servers: list[str] = option([], "--backend ray: comma-separated tcp:// server addresses, one per worker "
-                                    "(default: start --workers servers on this machine)")
-    ray_address: str | None = option(None, "--backend ray: an existing cluster ('auto', ray://HOST:10001; "
-                                           "default: start a local one)")
-    steps_per_batch: int = option(60, "environment steps per scenario per iteration", at_least=1)
-    frames: int = option(40_000, "environment steps (scenario-steps) to train on", at_least=1)
-    epochs: int = option(4, "passes over each batch", at_least=1)
-    minibatch: int = option(128, "transitions per minibatch (the paper's 128, in units of --minibatch-of)", at_least=1)
-    minibatch_of: str = option("aircraft", "what a minibatch samples: aircraft (one aircraft's transition each, as "
-                                           "RLlib counts agent steps) or steps (environment steps, every slot)",
-                               choices=("aircraft", "steps"))
-    lr: float = option(5e-4, "Adam learning rate (the paper's)", above=0)
-    clip: float = option(0.3, "PPO clip ε (the paper's)", above=0)
-    gamma: float = option(0.99, "discount (the paper's)", above=0, at_most=1)
-    lmbda: float = option(0.95, "GAE λ (a choice: the usual value)", at_least=0, at_most=1)
-    entropy: float = option(0.01, "entropy bonus coefficient", at_least=0)
-    arbiter_where_differ: bool = option(False, "ensemble: the arbitrator's policy loss and entropy bonus only on the "
-                                               "aircraft-steps where KBSF and ppo propose different actions (where "
-                                               "they agree its choice changes nothing); its critic still learns from "
-                                               "every aircraft")
-    arbiter_kbsf_prior: float = option(0.5, "ensemble: the arbitrator's initial probability of choosing KBSF, "
-                                            "through the bias of its output layer (0.5: no preference)",
-                                       above=0, at_most=0.999)
-    reward_scale: float = option(0.01, "factor on rewards for the critic (rewards are hundreds per step)", above=0)
-    validation_scenarios: int = option(4, "validation scenarios flown after training", at_least=1,
-                                     at_most=SPLITS["validation"][1])
-    seed: int = option(0, "seed of everything random")
-    threads: int = option(1, "torch threads of the learner: the simulator servers run in processes of their own, "
-                             "and small networks gain nothing from more", at_least=1)
-    device: str = option("auto", "where the learner (policy, critic, loss, minibatches) runs: auto (cuda when "
-                                 "present), cpu or cuda; the environments and the collector's copy of the "
-                                 "policy stay on the CPU, and each batch crosses once", choices=DEVICES)
-    logger: str = option("csv", "TorchRL logger (get_logger): csv, or tensorboard, wandb, mlflow with their "
-                                "package installed", choices=tuple(LOGGERS))
-    resume: bool = option(False, "continue from the run's checkpoint")
-
-
-QUICK = dict(frames=3_200, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
-"""The budget of ``--quick``: about a minute."""
-PRESETS = {"quick": (QUICK, "a budget that runs in about a minute")}
 
 
 def train(cfg: Config) -> dict:
