@@ -98,7 +98,7 @@ def main(argv=None) -> dict:
     critic = ValueOperator(critic_net, in_keys=[(group, "observation")], out_keys=[(group, "state_value")])
 
     collector = Collector(env, policy, frames_per_batch=args.frames_per_batch,
-                          total_frames=args.frames_per_batch * args.iters)
+                          total_frames=args.frames_per_batch * args.iters, auto_register_policy_transforms=False)
     replay_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(args.frames_per_batch),
                                            sampler=SamplerWithoutReplacement(), batch_size=args.minibatch_size)
 

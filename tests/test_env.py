@@ -266,6 +266,7 @@ def test_lookahead_is_observed_when_asked(make_env):
     env.close()
 
 
+@pytest.mark.filterwarnings("ignore:Support of VecNormV2:UserWarning")  # TorchRL calls it experimental
 def test_torchrl_transforms(make_env):
     env = TransformedEnv(
         make_env(),

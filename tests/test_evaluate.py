@@ -83,7 +83,7 @@ def test_evaluate_refuses_an_unknown_method_in_one_line(capsys):
     from torchrl_atc.evaluation.registry import METHODS
 
     assert capsys.readouterr().err.strip() == (
-        f"torchrl-atc: error: unknown methods magic; choose from {', '.join(METHODS)}")
+        f"torchrl-atc evaluate: error: unknown methods magic; choose from {', '.join(METHODS)}")
     assert "planner" in METHODS and "speed_up" in METHODS
 
 

@@ -66,8 +66,8 @@ def test_a_logger_whose_package_is_missing_is_one_line_before_any_work(method, w
 
     monkeypatch.setattr(*work, started)
     assert cli(["train", method, "--logger", "wandb", "--runs", str(tmp_path)]) == 2
-    assert capsys.readouterr().err == (
-        "torchrl-atc: error: the wandb logger needs the wandb package, which is not installed: pip install wandb\n")
+    assert capsys.readouterr().err == (f"torchrl-atc train {method}: error: the wandb logger needs the wandb package, "
+                                       "which is not installed: pip install wandb\n")
     with pytest.raises(SystemExit):
         cli(["train", method, "--logger", "neptune"])
     assert "argument --logger: invalid choice: 'neptune'" in capsys.readouterr().err

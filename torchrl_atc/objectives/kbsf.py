@@ -221,7 +221,8 @@ def collect_transitions(make_env, n: int, seed: int = 0, frames_per_batch: int =
     from torchrl.collectors import Collector
     from tqdm import tqdm
 
-    collector = Collector(make_env, policy=policy, frames_per_batch=frames_per_batch, total_frames=-1)
+    collector = Collector(make_env, policy=policy, frames_per_batch=frames_per_batch, total_frames=-1,
+                          auto_register_policy_transforms=False)  # a feed-forward policy: no InitTracker to add
     parts, total = [], 0
     with tqdm(total=n, desc="aircraft transitions", disable=not progress, unit="tr") as bar:
         for batch in collector:

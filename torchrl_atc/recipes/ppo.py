@@ -115,7 +115,8 @@ def train(cfg: Config) -> dict:
                        else [settings] * cfg.workers)
     env_fns = [partial(methods.make_env, s, method, "train", cfg.scenarios_per_env, cfg.seed + 1000 * (iteration + 1) + w,
                        norms, reward_scale=cfg.reward_scale) for w, s in enumerate(worker_settings)]
-    on_cpu = dict(policy_device="cpu", env_device="cpu", storing_device="cpu")
+    # our policies need no recurrent-state transforms: TorchRL 0.14 would warn that it may add InitTracker
+    on_cpu = dict(policy_device="cpu", env_device="cpu", storing_device="cpu", auto_register_policy_transforms=False)
     if cfg.backend == "ray":
         collector = ray_backend.ray_collector(env_fns, models.policy, frames_per_batch, remaining, cfg.ray_address,
                                               secret)

@@ -104,9 +104,14 @@ def ray_collector(env_fns: list, policy, frames_per_batch: int, total_frames: in
     init_ray(ray_address, len(env_fns))
     from torchrl.collectors.distributed import RayCollector
 
-    return RayCollector(env_fns, policy=policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
-                        sync=True, remote_configs=REMOTE | {"runtime_env": {"env_vars": worker_env(secret)}},
-                        num_collectors=len(env_fns), collector_kwargs={"device": "cpu", "storing_device": "cpu"})
+    collector = RayCollector(env_fns, policy=policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
+                             sync=True, remote_configs=REMOTE | {"runtime_env": {"env_vars": worker_env(secret)}},
+                             num_collectors=len(env_fns),
+                             collector_kwargs={"device": "cpu", "storing_device": "cpu",
+                                               "auto_register_policy_transforms": False})
+    if policy is not None:  # the workers start from the learner's weights (TorchRL's weight sync scheme)
+        collector.update_policy_weights_(policy)
+    return collector
 
 
 def weights_in_sync(collector, policy) -> bool:
