@@ -12,7 +12,7 @@ from torchrl_atc.envs.transforms import deep_observation
 from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import ACTION, EVENT_VALUES, EVENTS, FLIGHT, GROUP, MASK, OBSERVATION, REWARD
 from torchrl_atc.modules.ensemble import (ARBITER_ACTION, DEEP_ACTION, DIFFER, KBSF_ACTION, ChooseAction,
-                                          policy_terms_where_differ, prefer_kbsf)
+                                          Proposals, policy_terms_where_differ, prefer_kbsf)
 from torchrl_atc.modules.ppo import (KEYS, aircraft_transitions, categorical_actor, minibatch_keys, mlp,
                                      normalise_advantage, ppo_loss, shared_actor, shared_critic)
 from torchrl_atc.recipes import configs, ppo
@@ -318,3 +318,12 @@ def test_the_arbitrators_options_are_refused_for_another_method_before_any_work(
     flag = "--" + next(iter(option)).replace("_", "-")
     with pytest.raises(ValueError, match=f"{flag} is an option of the ensemble's arbitrator"):
         ppo.train(ppo.Config(method="ppo", **option))
+
+
+def test_the_ensembles_parts_take_the_keys_of_any_env():
+    td = TensorDict({"obs": torch.zeros(4, 3), "arbiter": torch.tensor([0, 1, 0, 1]), "a": torch.tensor([1, 1, 0, 1]),
+                     "b": torch.tensor([1, 0, 1, 0])}, batch_size=[4])
+    Proposals("obs", "arbiter_in", proposal_keys=("a", "b"), n_actions=2)(td)
+    assert td["arbiter_in"].shape == (4, 3 + 2 * 2) and td["arbiter_in"][1].tolist() == [0, 0, 0, 0, 1, 1, 0]
+    ChooseAction("arbiter", ("a", "b"), mask_key=None, action_key="action", differ_key="differ")(td)
+    assert td["action"].tolist() == [1, 0, 0, 0] and td["differ"].tolist() == [False, True, True, True]

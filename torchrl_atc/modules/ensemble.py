@@ -1,7 +1,9 @@
 """The deep ensemble (the paper's Algorithm 2): an arbitrator picks, per aircraft and step,
 whether the KBSF policy or the deep MARL policy acts.
 
-Composed of TensorDictModules so it drops into any TorchRL loop::
+Composed of TensorDictModules so it drops into any TorchRL loop, over any two policies of a
+discrete action (:class:`Proposals` and :class:`ChooseAction` take their keys; the defaults
+are ATCEnv's)::
 
     TensorDictSequential(kbsf, deep, Proposals(state_key, out_key), arbitrator, ChooseAction())
 
@@ -43,32 +45,49 @@ SUBPOLICIES = ("kbsf", "deep_marl")
 
 
 class Proposals(TensorDictModuleBase):
-    """``out_key`` = the state ``state_key`` [..., F] followed by the KBSF and the deep
-    policy's actions, one-hot [..., F + 2·3]: the arbitrator's input."""
+    """``out_key`` = the state ``state_key`` [..., F] followed by the two sub-policies' actions,
+    one-hot [..., F + 2·n_actions]: the arbitrator's input. The proposals' keys default to
+    the ensemble's on ATCEnv; on another env, name where its two policies wrote their actions."""
 
-    def __init__(self, state_key, out_key):
+    def __init__(self, state_key, out_key, proposal_keys=(KBSF_ACTION, DEEP_ACTION), n_actions: int = N_ACTIONS):
         super().__init__()
-        self.in_keys, self.out_keys = [state_key, KBSF_ACTION, DEEP_ACTION], [out_key]
+        self.n_actions = n_actions
+        self.in_keys, self.out_keys = [state_key, *proposal_keys], [out_key]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         state = tensordict.get(self.in_keys[0])
-        onehot = [torch.nn.functional.one_hot(tensordict.get(k), N_ACTIONS).to(state.dtype) for k in self.in_keys[1:]]
+        onehot = [torch.nn.functional.one_hot(tensordict.get(k), self.n_actions).to(state.dtype)
+                  for k in self.in_keys[1:]]
         return tensordict.set(self.out_keys[0], torch.cat([state, *onehot], dim=-1))
 
 
 class ChooseAction(TensorDictModuleBase):
-    """("aircraft", "action") = the KBSF action where the arbitrator chose 0, else the deep
-    policy's; "keep" in empty slots. ("aircraft", "proposals_differ") = the real aircraft
-    whose two proposals differ."""
+    """``action_key`` = the first proposal where the arbitrator (``arbiter_key``) chose 0, else
+    the second's; ``differ_key`` = the agents whose two proposals differ (only there does the
+    choice matter). With a ``mask_key``, empty slots get ``keys.KEEP`` and never differ.
 
-    in_keys = [ARBITER_ACTION, KBSF_ACTION, DEEP_ACTION, MASK]
-    out_keys = [ACTION, DIFFER]
+    The defaults are the ensemble's keys on ATCEnv (KBSF first, deep MARL second, the slot
+    mask); on another env, e.g. ``ChooseAction("arbiter_action", ("a_action", "b_action"),
+    mask_key=None, action_key="action", differ_key="differ")``.
+    """
+
+    def __init__(self, arbiter_key=ARBITER_ACTION, proposal_keys=(KBSF_ACTION, DEEP_ACTION), mask_key=MASK,
+                 action_key=ACTION, differ_key=DIFFER):
+        super().__init__()
+        self.in_keys = [arbiter_key, *proposal_keys] + ([mask_key] if mask_key else [])
+        self.out_keys = [action_key, differ_key]
+        self.mask_key = mask_key
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        kbsf, deep, mask = tensordict.get(KBSF_ACTION), tensordict.get(DEEP_ACTION), tensordict.get(MASK)
-        chosen = torch.where(tensordict.get(ARBITER_ACTION) == 0, kbsf, deep)
-        tensordict.set(DIFFER, mask & (kbsf != deep))
-        return tensordict.set(ACTION, torch.where(mask, chosen, torch.full_like(chosen, KEEP)))
+        arbiter_key, first_key, second_key = self.in_keys[:3]
+        first, second = tensordict.get(first_key), tensordict.get(second_key)
+        chosen = torch.where(tensordict.get(arbiter_key) == 0, first, second)
+        differ = first != second
+        if self.mask_key:
+            mask = tensordict.get(self.mask_key)
+            differ, chosen = mask & differ, torch.where(mask, chosen, torch.full_like(chosen, KEEP))
+        tensordict.set(self.out_keys[1], differ)
+        return tensordict.set(self.out_keys[0], chosen)
 
 
 class PlannerArbiter(TensorDictModuleBase):

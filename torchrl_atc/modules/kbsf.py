@@ -1,7 +1,8 @@
 """The KBSF policy (Barreto, Precup & Pineau's kernel-based stochastic factorization) as a
 TensorDictModule: π(s) = argmax_a Σ_i κ̄(s, s̄_i) Q*(s̄_i, a), the paper's Eq. (3).
 
-Its whole state lives in buffers (representative states s̄, Q*, the kernel width τ̄, the
+It works on any TorchRL environment with a discrete action and a state vector (its keys are
+arguments); its defaults are ``ATCEnv``'s. Its whole state lives in buffers (representative states s̄, Q*, the kernel width τ̄, the
 feature mean μ and scale σ), so its ``state_dict()`` is all a file needs
 (``torchrl_atc.training.checkpoint.save``) and :meth:`KBSFPolicy.load` reads it back with
 ``torch.load(weights_only=True)``. Fitting is in
@@ -79,23 +80,30 @@ def normalised_kernel(x: torch.Tensor, centres: torch.Tensor, width: float) -> t
 class KBSFPolicy(TensorDictModuleBase):
     """Greedy policy over the kernel-interpolated Q* of the representative states.
 
+    On ``ATCEnv`` it computes its state from the aircraft's features (``features``) and acts
+    only for airborne aircraft (``mask_key``). On any other TorchRL environment with a discrete
+    action, give ``state_key`` (a [..., d] vector it reads as it is) and ``mask_key=None``
+    (``examples/kbsf_cartpole.py``); it writes the action's index, so build such an env
+    with its action as an index (e.g. ``GymEnv(..., categorical_action_encoding=True)``).
+
     Args:
         states: [m, d] representative states, standardised.
-        q: [m, 3] Q* of each representative state and action.
+        q: [m, A] Q* of each representative state and action.
         width: τ̄, the kernel width in standardised units.
-        mean, scale: [d] the standardisation of the features.
-        features: the name of its state in :data:`FEATURE_SETS`.
+        mean, scale: [d] the standardisation of the states.
         action_key: where the chosen action goes.
+        features: ATCEnv: the name of its state in :data:`FEATURE_SETS` (ignored with ``state_key``).
+        state_key: any env: the key of the state vector; ``None``: the ATC features.
+        mask_key: the key of a boolean [...] mask of the agents that act (the others get
+            ``keys.KEEP``); ``None``: every entry acts.
     """
 
-    in_keys = [LOCAL, NEIGHBOURS, MASK]
-    out_keys = [ACTION]
-
     def __init__(self, states: torch.Tensor, q: torch.Tensor, width: float, mean: torch.Tensor, scale: torch.Tensor,
-                 action_key=ACTION, features: str = "compact"):
+                 action_key=ACTION, features: str = "compact", state_key=None, mask_key=MASK):
         super().__init__()
+        self.features, self.state_key, self.mask_key = features, state_key, mask_key
+        self.in_keys = ([LOCAL, NEIGHBOURS] if state_key is None else [state_key]) + ([mask_key] if mask_key else [])
         self.out_keys = [action_key]  # e.g. ("aircraft", "kbsf_action") inside the ensemble
-        self.features = features
         self.register_buffer("feature_set", torch.tensor(list(FEATURE_SETS).index(features)))
         self.register_buffer("states", torch.as_tensor(states, dtype=torch.float64))
         self.register_buffer("q", torch.as_tensor(q, dtype=torch.float64))
@@ -104,26 +112,35 @@ class KBSFPolicy(TensorDictModuleBase):
         self.register_buffer("scale", torch.as_tensor(scale, dtype=torch.float64))
 
     def q_values(self, features: torch.Tensor) -> torch.Tensor:
-        """[..., 3] interpolated Q of raw (unstandardised) KBSF features [..., d]."""
+        """[..., A] interpolated Q of raw (unstandardised) states [..., d]."""
         z = (features - self.mean) / self.scale
         flat = z.reshape(-1, z.shape[-1])
         q = normalised_kernel(flat, self.states, float(self.width)) @ self.q
         return q.reshape(*z.shape[:-1], self.q.shape[-1])
 
+    def state(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """[..., d] the state the policy reads, in float64."""
+        if self.state_key is not None:
+            return tensordict.get(self.state_key).double()
+        return FEATURE_SETS[self.features](tensordict.get(LOCAL), tensordict.get(NEIGHBOURS))
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        mask = tensordict.get(MASK)
-        features = FEATURE_SETS[self.features](tensordict.get(LOCAL), tensordict.get(NEIGHBOURS))
+        features = self.state(tensordict)
+        if self.mask_key is None:
+            return tensordict.set(self.out_keys[0], self.q_values(features).argmax(dim=-1))
+        mask = tensordict.get(self.mask_key)
         action = torch.full(mask.shape, KEEP, dtype=torch.int64, device=mask.device)
         if mask.any():  # only airborne aircraft: padded slots would cost kernel rows for nothing
             action[mask] = self.q_values(features[mask]).argmax(dim=-1)
         return tensordict.set(self.out_keys[0], action)
 
     @classmethod
-    def load(cls, path: str | Path, action_key=ACTION) -> "KBSFPolicy":
-        """A policy from a file holding its ``state_dict()`` (loaded with ``weights_only=True``)."""
+    def load(cls, path: str | Path, action_key=ACTION, state_key=None, mask_key=MASK) -> "KBSFPolicy":
+        """A policy from a file holding its ``state_dict()`` (loaded with ``weights_only=True``);
+        the keys as in the constructor (the file holds tensors only)."""
         state = torch.load(path, weights_only=True)
         features = list(FEATURE_SETS)[int(state.get("feature_set", 0))]
         policy = cls(state["states"], state["q"], float(state["width"]), state["mean"], state["scale"], action_key,
-                     features)
+                     features, state_key, mask_key)
         policy.load_state_dict(state)
         return policy

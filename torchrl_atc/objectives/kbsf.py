@@ -7,6 +7,10 @@ standardised states, scikit-learn), for each action a with its n_a samples:
     K^a [m, n_a]  k_ik = κ_τ(s̄_i, s_k)      normalised over the samples of action a
     r^a = K^a r,  P^a = K^a D^a            an m-state MDP, solved by policy iteration
 
+Nothing here is specific to air traffic: :class:`Transitions`, :func:`collect_transitions` and
+:class:`KBSFModel` take the keys of any TorchRL environment with a discrete action
+(``examples/kbsf_cartpole.py``: CartPole through ``GymEnv``); their defaults are ``ATCEnv``'s.
+
 A transition whose aircraft left (terminal) leads nowhere: its row of D^a is zero, so its
 value is its reward. Neither n×m matrix is ever built: both products are summed over chunks
 of samples, with the normalisation of K^a over all samples done by a streaming log-sum-exp
@@ -36,8 +40,9 @@ _LOG_CUT = -35.0
 
 @dataclass
 class Transitions:
-    """Per-aircraft transitions, float64 tensors: state/next_state [n, d], action [n],
-    reward [n], terminal [n] (the aircraft left during the step)."""
+    """Per-agent transitions, float64 tensors: state/next_state [n, d], action [n] (int64),
+    reward [n], terminal [n] (bool: the agent's episode ended during the step, so nothing
+    follows; on ATCEnv the aircraft left)."""
 
     state: torch.Tensor
     action: torch.Tensor
@@ -49,19 +54,32 @@ class Transitions:
         return len(self.action)
 
     @classmethod
-    def from_batch(cls, batch: TensorDictBase, features: str = "compact") -> "Transitions":
-        """The transitions of the airborne aircraft in a batch collected on ``ATCEnv``, in the
-        state of :data:`~torchrl_atc.modules.kbsf.FEATURE_SETS` ``features``."""
-        mask = batch.get(MASK)
+    def from_batch(cls, batch: TensorDictBase, features: str = "compact", *, state_key=None, action_key=ACTION,
+                   reward_key=REWARD, terminal_key=TERMINATED, mask_key=MASK) -> "Transitions":
+        """The transitions in a batch collected by a TorchRL collector.
+
+        On ``ATCEnv`` (the default keys): those of the airborne aircraft, in the state of
+        :data:`~torchrl_atc.modules.kbsf.FEATURE_SETS` ``features``. On any env with a
+        discrete action: ``state_key`` names the state vector, ``mask_key=None`` keeps every
+        entry, and a one-hot action is read as its index. A truncated step is not terminal:
+        its next state is still valued.
+        """
         nxt = batch.get("next")
-        state = FEATURE_SETS[features]
-        return cls(
-            state=state(batch.get(LOCAL), batch.get(NEIGHBOURS))[mask],
-            action=batch.get(ACTION)[mask].long(),
-            reward=nxt.get(REWARD)[mask].squeeze(-1).double(),
-            next_state=state(nxt.get(LOCAL), nxt.get(NEIGHBOURS))[mask],
-            terminal=nxt.get(TERMINATED)[mask].squeeze(-1),
-        )
+        if state_key is None:
+            state = FEATURE_SETS[features]
+            s, s_next = state(batch.get(LOCAL), batch.get(NEIGHBOURS)), state(nxt.get(LOCAL), nxt.get(NEIGHBOURS))
+        else:
+            s, s_next = batch.get(state_key).double(), nxt.get(state_key).double()
+        action = batch.get(action_key)
+        if action.dim() == s.dim():  # one-hot [..., A]: its index
+            action = action.argmax(dim=-1)
+        reward, terminal = nxt.get(reward_key).squeeze(-1), nxt.get(terminal_key).squeeze(-1)
+        if mask_key is None:
+            mask = torch.ones(action.shape, dtype=torch.bool, device=action.device)
+        else:
+            mask = batch.get(mask_key)
+        return cls(state=s[mask], action=action[mask].long(), reward=reward[mask].double(), next_state=s_next[mask],
+                   terminal=terminal[mask])
 
     @classmethod
     def cat(cls, parts: list["Transitions"]) -> "Transitions":
@@ -91,6 +109,7 @@ def kernel_mdp(
     width: float,
     next_width: float,
     chunk: int = 1024,
+    n_actions: int = N_ACTIONS,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """P^a = K^a D^a [A, m, m] and r^a = K^a r [A, m] of the KBSF MDP (standardised
     states; kernel widths τ for K, τ̄ for D).
@@ -101,7 +120,7 @@ def kernel_mdp(
     are dropped (see below). P keeps a relative accuracy of about 1e-6
     (``tests/test_kbsf.py`` checks it against the dense float64 products).
     """
-    return _kernel_mdp(z, action, reward, z_next, terminal, centres, width, next_width, chunk)
+    return _kernel_mdp(z, action, reward, z_next, terminal, centres, width, next_width, chunk, n_actions)
 
 
 def _sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -110,14 +129,14 @@ def _sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return d2.clamp_min_(0.0)
 
 
-def _kernel_mdp(z, action, reward, z_next, terminal, centres, width, next_width, chunk):
+def _kernel_mdp(z, action, reward, z_next, terminal, centres, width, next_width, chunk, n_actions):
     # Chunks are sized to stay in cache and every [m, c] step runs in place: the products
     # are bound by memory bandwidth, not arithmetic.
     m = len(centres)
-    P = torch.zeros(N_ACTIONS, m, m, dtype=torch.float64)
-    R = torch.zeros(N_ACTIONS, m, dtype=torch.float64)
+    P = torch.zeros(n_actions, m, m, dtype=torch.float64)
+    R = torch.zeros(n_actions, m, dtype=torch.float64)
     inv_w, inv_nw = 1.0 / (width * width), 1.0 / (next_width * next_width)
-    for a in range(N_ACTIONS):
+    for a in range(n_actions):
         idx = torch.nonzero(action == a).squeeze(-1)
         if len(idx) == 0:
             raise ValueError(f"no sampled transition takes action {a}: collect more (random-policy) samples")
@@ -177,10 +196,15 @@ class KBSFFit:
 
 
 class KBSFModel:
-    """Standardisation and representative states of a sample, kept to fit several widths."""
+    """Standardisation and representative states of a sample, kept to fit several widths.
 
-    def __init__(self, transitions: Transitions, n_states: int = 1000, seed: int = 0, features: str = "compact"):
-        self.transitions, self.features = transitions, features
+    ``n_actions`` is the size of the discrete action space (ATCEnv's 3 by default); the
+    ``policy_keys`` (``state_key``, ``action_key``, ``mask_key``) go to every
+    :class:`~torchrl_atc.modules.kbsf.KBSFPolicy` it fits, for an env other than ATCEnv."""
+
+    def __init__(self, transitions: Transitions, n_states: int = 1000, seed: int = 0, features: str = "compact",
+                 n_actions: int = N_ACTIONS, **policy_keys):
+        self.transitions, self.features, self.n_actions, self.policy_keys = transitions, features, n_actions, policy_keys
         self.mean, self.scale = standardisation(transitions.state)
         self.z = (transitions.state - self.mean) / self.scale
         self.z_next = (transitions.next_state - self.mean) / self.scale
@@ -195,11 +219,13 @@ class KBSFModel:
         next_width = width if next_width is None else next_width
         t = self.transitions
         start = time.perf_counter()
-        P, R = kernel_mdp(self.z, t.action, t.reward, self.z_next, t.terminal, self.centres, width, next_width, chunk)
+        P, R = kernel_mdp(self.z, t.action, t.reward, self.z_next, t.terminal, self.centres, width, next_width, chunk,
+                          self.n_actions)
         kernel_s = time.perf_counter() - start
         q, iterations = policy_iteration(P, R, gamma)
         solve_s = time.perf_counter() - start - kernel_s
-        policy = KBSFPolicy(self.centres, q, next_width, self.mean, self.scale, features=self.features)
+        policy = KBSFPolicy(self.centres, q, next_width, self.mean, self.scale, features=self.features,
+                            **self.policy_keys)
         return KBSFFit(policy, iterations, self.kmeans_seconds, kernel_s, solve_s)
 
 
@@ -210,14 +236,15 @@ def width_grid(low: float = 1e-3, high: float = 1e3, per_decade: int = 1) -> np.
 
 
 def collect_transitions(make_env, n: int, seed: int = 0, frames_per_batch: int = 960, progress: bool = False,
-                        policy=None, features: str = "compact") -> Transitions:
-    """``n`` per-aircraft transitions of a behaviour ``policy`` (default: the random policy),
+                        policy=None, features: str = "compact", **keys) -> Transitions:
+    """``n`` per-agent transitions of a behaviour ``policy`` (default: the random policy),
     through a TorchRL ``Collector`` over environments made by ``make_env``: whole batches of
     ``frames_per_batch`` environment steps are collected until there are enough, then ``n`` of
     them are drawn uniformly (seeded), so no part of the day is favoured by where collection
     stopped. The bar counts aircraft transitions, as ``n`` does, not environment steps (a batch
     holds every airborne aircraft of each of its steps: tens of thousands on the ELSA day), up
-    to ``n``, with the surplus beside it."""
+    to ``n``, with the surplus beside it. ``keys`` go to :meth:`Transitions.from_batch` (an env
+    other than ATCEnv: ``state_key``, ``action_key``, ``mask_key=None``...)."""
     from torchrl.collectors import Collector
     from tqdm import tqdm
 
@@ -226,7 +253,7 @@ def collect_transitions(make_env, n: int, seed: int = 0, frames_per_batch: int =
     parts, total = [], 0
     with tqdm(total=n, desc="aircraft transitions", disable=not progress, unit="tr") as bar:
         for batch in collector:
-            part = Transitions.from_batch(batch, features)
+            part = Transitions.from_batch(batch, features, **keys)
             parts.append(part)
             total += len(part)
             bar.update(min(total, n) - bar.n)
