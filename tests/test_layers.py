@@ -6,10 +6,10 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_atc"
-RANK = {"keys": 0, "geodesy": 0, "maps": 0, "data": 1, "sim": 2, "bridge": 3, "envs": 4, "modules": 5, "objectives": 6,
+RANK = {"keys": 0, "geodesy": 0, "maps": 0, "progress": 0, "data": 1, "sim": 2, "bridge": 3, "envs": 4, "modules": 5, "objectives": 6,
         "record": 7, "training": 8, "evaluation": 9, "console": 9, "cli": 10, "__main__": 11, "recipes": 12}
 """Lower imports nothing higher; the same rank imports nothing of the other."""
-NUMPY_ONLY = {"keys", "geodesy", "maps", "data", "sim"}
+NUMPY_ONLY = {"keys", "geodesy", "maps", "progress", "data", "sim"}
 LAZY_UP = {("cli", "recipes")}
 """(layer, higher layer) pairs allowed inside a function only."""
 

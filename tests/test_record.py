@@ -36,7 +36,8 @@ def recorded(tmp_path_factory, synthetic_day):
     """Local search's days of two validation scenarios, recorded under "medium"."""
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
     env = ATCEnv(synthetic_day, split="validation", scenarios=[0, 1], num_scenarios=2, backend="inproc", lookahead=True)
-    with RolloutRecorder(path, {"policy": "local_search", "seed": 0, "source": env.layout["source"]}) as rec:
+    with RolloutRecorder(path, {"policy": "local_search", "seed": 0, "source": env.layout["source"],
+                                "flights": env.layout["flights"]}) as rec:
         scores = fly_days(env, LocalSearch(), seed=0, on_step=lambda td: rec.record(td, preset="medium"))
     env.close()
     return path, scores
@@ -158,7 +159,9 @@ def test_inspect_and_plot(recorded, tmp_path, capsys):
         assert day["conflict_aircraft_steps"] == sum(int((st["events"][:, EVENTS.index("conflict")] > 0).sum())
                                                      for st in seq)
         reward = sum(st["reward"].double().sum().item() for st in seq)
-        assert day["reward_per_flight_seen"] == pytest.approx(reward / day["flights"], rel=1e-6)
+        assert day["reward_per_aircraft"] == pytest.approx(scores.per_aircraft(int(summary["run"]["flights"]))[
+            scores.scenario.tolist().index(int(index))].item(), rel=1e-6)  # evaluate's figure, not one of its own
+        assert day["flights"] <= int(summary["run"]["flights"])
     assert summary["first_time"].startswith("2010-05-0")
     assert sorted(summary["scenarios"]) == [f"medium/{s}" for s in sorted(scores.scenario.tolist())]
     assert cli(["logs", "inspect", str(path), "--json"]) == 0
@@ -197,7 +200,7 @@ def test_inspect_lists_the_days_in_order_as_a_table(unordered, capsys):
     assert "channels    6 (3 step, 3 traffic)" in out and "run         (no run metadata)" in out
     lines = out[out.index("3 days recorded:"):].splitlines()[1:]
     assert lines[0].split() == ["day", "steps", "traffic", "flights", "conflict", "aircraft-steps", "reward", "per",
-                                "flight"]
+                                "flight", "seen"]  # no day's flight count in its metadata: not evaluate's figure
     assert [line.split()[0] for line in lines[1:]] == ["high/0", "medium/2", "medium/10"]
     assert [line.split()[1:3] for line in lines[1:]] == [["50", "50"]] * 3
     assert cli(["logs", "inspect", str(unordered), "--json"]) == 0

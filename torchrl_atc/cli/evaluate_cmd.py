@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 
 def register(groups) -> None:
@@ -30,6 +31,7 @@ def register(groups) -> None:
 
 
 def _evaluate(args) -> int:
+    from torchrl_atc.data import default_source, load_source
     from torchrl_atc.evaluation.compare import evaluate
     from torchrl_atc.evaluation.registry import check
     from torchrl_atc.evaluation.report import markdown, write
@@ -42,16 +44,18 @@ def _evaluate(args) -> int:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
     check(methods, presets, args.runs, args.split, args.episodes, record if args.record else None)
-    if args.record:
+    if args.record:  # the day's flights: logs inspect divides by them as evaluate does (reward per aircraft)
+        source = args.source or default_source()
         recorder = RolloutRecorder(args.record, {"policy": record, "split": args.split, "seed": args.seed,
-                                                 "episodes": args.episodes, "presets": presets})
+                                                 "episodes": args.episodes, "presets": presets, "source": source,
+                                                 "flights": load_source(source).n_flights})
     try:
         results = evaluate(methods, presets, args.split, args.episodes, args.runs, args.source, args.seed,
                            recorder, record, jobs=args.jobs)
     finally:
         if recorder is not None:
             recorder.close()
-    written = write(results, args.out, runs=args.runs)
+    written = write(results, args.out, runs=args.runs) + ([Path(args.record)] if args.record else [])
     print(json.dumps(results, indent=2) if args.json else markdown(results))
-    print("wrote " + ", ".join(str(p) for p in written))
+    print(f"flew {results['source']}; wrote " + ", ".join(str(p) for p in written))
     return 0

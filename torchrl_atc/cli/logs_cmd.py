@@ -14,7 +14,7 @@ def register(groups) -> None:
     parser = groups.add_parser("logs", help="inspect, plot, animate and repair MCAP rollout logs")
     cmds = parser.add_subparsers(dest="command", required=True)
     p = cmds.add_parser("inspect", help="time span, channels, messages, and per day (in order): steps, flights, "
-                                        "conflicts, reward per flight; whether the file is complete, cut short or "
+                                        "conflicts, reward per aircraft; whether the file is complete, cut short or "
                                         "damaged, and what was recovered")
     p.add_argument("file", help="the MCAP rollout log")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -51,6 +51,15 @@ def _add_day(p) -> None:
     p.add_argument("--scenario", type=int, default=None, help="the scenario (default: the first recorded)")
 
 
+def per_aircraft(reward: float, flights: int | None, seen: int) -> dict:
+    """A day's reward per aircraft as ``evaluate`` (and the paper) defines it: the day's total
+    over every flight of the day (``flights``, which the log's metadata records); a log written
+    without it gives the reward per flight it saw, named so."""
+    if flights:
+        return {"reward_per_aircraft": reward / flights}
+    return {"reward_per_flight_seen": reward / max(seen, 1)}
+
+
 def summarise(path: str) -> dict:
     """What ``logs inspect`` prints, as a dict; ``scenarios`` in (preset, scenario) order;
     ``integrity`` is the reader's :class:`~torchrl_atc.record.LogReport` (complete, cut short,
@@ -59,12 +68,13 @@ def summarise(path: str) -> dict:
 
     seen = glance(path)
     log, report = seen.log, seen.report
+    flights = int(log.metadata["flights"]) if "flights" in log.metadata else None
     iso = lambda ns: datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).isoformat()  # noqa: E731
     return {
         "file": path,
         "log": report.headline(),
         **({"repaired": [r.get("headline", "") for r in log.repairs]} if log.repairs else {}),
-        "run": {k: log.metadata[k] for k in ("policy", "source", "seed") if k in log.metadata},
+        "run": {k: log.metadata[k] for k in ("policy", "source", "seed", "flights") if k in log.metadata},
         "first_time": iso(seen.first_ns) if seen.first_ns is not None else None,
         "last_time": iso(seen.last_ns) if seen.last_ns is not None else None,
         "channels": seen.channels,
@@ -72,25 +82,28 @@ def summarise(path: str) -> dict:
         "scenarios": {f"{preset}/{scenario}": {"steps": d.steps, "traffic_messages": d.traffic,
                                                "flights": len(d.flights),
                                                "conflict_aircraft_steps": int(d.conflict_aircraft_steps),
-                                               "reward_per_flight_seen": d.reward / max(len(d.flights), 1)}
+                                               **per_aircraft(d.reward, flights, len(d.flights))}
                       for (preset, scenario), d in seen.days.items()},
         "integrity": report.as_dict(),
     }
 
 
 SCENARIO_COLUMNS = (("day", "{}"), ("steps", "{:,}"), ("traffic", "{:,}"), ("flights", "{:,}"),
-                    ("conflict aircraft-steps", "{:,}"), ("reward per flight", "{:,.2f}"))
+                    ("conflict aircraft-steps", "{:,}"), ("reward per aircraft", "{:,.2f}"))
 """The columns of ``logs inspect``'s table of days, with their formats."""
 
 
 def scenario_table(scenarios: dict) -> list[str]:
     """The days of :func:`summarise` as the lines of a table: a header, then a row per day in order."""
-    rows = [[fmt.format(v) for (_, fmt), v in zip(SCENARIO_COLUMNS, (name, *figures.values()))]
+    columns = list(SCENARIO_COLUMNS)
+    if any("reward_per_flight_seen" in figures for figures in scenarios.values()):  # a log without "flights"
+        columns[-1] = ("reward per flight seen", columns[-1][1])
+    rows = [[fmt.format(v) for (_, fmt), v in zip(columns, (name, *figures.values()))]
             for name, figures in scenarios.items()]
-    widths = [max([len(title)] + [len(r[i]) for r in rows]) for i, (title, _) in enumerate(SCENARIO_COLUMNS)]
+    widths = [max([len(title)] + [len(r[i]) for r in rows]) for i, (title, _) in enumerate(columns)]
     line = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w)  # noqa: E731
                                    for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
-    return [line([title for title, _ in SCENARIO_COLUMNS])] + [line(r) for r in rows]
+    return [line([title for title, _ in columns])] + [line(r) for r in rows]
 
 
 def _inspect(args) -> int:

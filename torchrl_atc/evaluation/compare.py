@@ -29,8 +29,11 @@ def evaluate(methods: list[str], presets: list[str], split: str = "test", episod
     meanwhile (so ``jobs`` + 1 at once while the recorded method flies); each method's days
     are seeded, so the results are those of ``jobs`` 1 (tests/test_evaluate.py compares them)."""
     check(methods, presets, Path(runs), split, episodes, record if recorder is not None else None)
+    from torchrl_atc.data import default_source
+
     scenarios = tuple(range(episodes))
-    results: dict = {"split": split, "episodes": episodes, "presets": {}}
+    source = source or default_source()  # named in the results: what the table was flown on
+    results: dict = {"source": source, "split": split, "episodes": episodes, "presets": {}}
     recorded = record if recorder is not None else None
     flights = {(preset, method): (method, Target(preset, split, scenarios, Path(runs), source), seed,
                                   f"{preset} {method}" if progress else None)

@@ -57,7 +57,7 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
     :meth:`~torchrl_atc.record.RolloutRecorder.record`) logs every step. ``progress``: the
     description of a bar over the days (on stderr, the 4-min step reached beside it), none
     when None."""
-    from tqdm import tqdm
+    from torchrl_atc.progress import progress_bar
 
     if seed is not None:
         env.set_seed(seed)
@@ -73,7 +73,7 @@ def fly_days(env: EnvBase, policy: TensorDictModuleBase, seed: int | None = None
     aircraft_steps = torch.zeros(b, dtype=torch.int64)
     lateness = torch.zeros(b, dtype=torch.float64)
     arbitration = arbitration_differ = None
-    bar, steps = tqdm(total=b, desc=progress, unit="day", disable=progress is None), 0
+    bar, steps = progress_bar(total=b, desc=progress, unit="day", disable=progress is None), 0
     while running.any():
         td = policy(td)
         mask = td.get(MASK) & running[:, None]

@@ -56,7 +56,7 @@ def unavoidable_conflicts(plans: FlightPlans, shifts_s: np.ndarray, config: SimC
     (aircraft-steps, as evaluation counts them), the unavoidable ones among them, and which
     aircraft-steps those are. ``progress``: the description of a bar over the whole-day runs
     (on stderr), none when None."""
-    from tqdm import tqdm
+    from torchrl_atc.progress import progress_bar
 
     sim = Simulator(plans, config or SimConfig())
     sim.observing = False  # the runs only need who is where, not what each aircraft sees
@@ -65,7 +65,7 @@ def unavoidable_conflicts(plans: FlightPlans, shifts_s: np.ndarray, config: SimC
     n = n_f * n_b
     flights = np.arange(n_f)
     bits = max(1, int(np.ceil(np.log2(n_f))))
-    bar = tqdm(total=3 + 2 * bits, desc=progress, unit="day run", disable=progress is None)
+    bar = progress_bar(total=3 + 2 * bits, desc=progress, unit="day run", disable=progress is None)
 
     def fly(ahead: np.ndarray | None):
         flown = _fly(sim, shifts, ahead)

@@ -43,7 +43,9 @@ def table(rows: dict[str, dict], first: dict[str, str], paper: dict | None = Non
 def markdown(results: dict, paper: dict | None = None) -> str:
     """The results of :func:`~torchrl_atc.evaluation.compare.evaluate` as one Markdown table
     (a row per preset and method), with the paper's gains beside ours when given."""
-    lines = [f"Reward per aircraft-agent on {results['episodes']} {results['split']} scenarios (mean ± standard error).", ""]
+    of = f" of {results['source']}" if "source" in results else ""  # results written before it was kept
+    lines = [f"Reward per aircraft-agent on {results['episodes']} {results['split']} scenarios{of} "
+             "(mean ± standard error).", ""]
     if "unavoidable_losses_of_separation" in results:
         u = results["unavoidable_losses_of_separation"]
         lines[-1:] = [f"Unavoidable losses of separation, which no speed choice prevents (an estimate): {sum(u) / len(u):.0f} "

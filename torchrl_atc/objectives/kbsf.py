@@ -246,12 +246,13 @@ def collect_transitions(make_env, n: int, seed: int = 0, frames_per_batch: int =
     to ``n``, with the surplus beside it. ``keys`` go to :meth:`Transitions.from_batch` (an env
     other than ATCEnv: ``state_key``, ``action_key``, ``mask_key=None``...)."""
     from torchrl.collectors import Collector
-    from tqdm import tqdm
+
+    from torchrl_atc.progress import progress_bar
 
     collector = Collector(make_env, policy=policy, frames_per_batch=frames_per_batch, total_frames=-1,
                           auto_register_policy_transforms=False)  # a feed-forward policy: no InitTracker to add
     parts, total = [], 0
-    with tqdm(total=n, desc="aircraft transitions", disable=not progress, unit="tr") as bar:
+    with progress_bar(total=n, desc="aircraft transitions", disable=not progress, unit="tr") as bar:
         for batch in collector:
             part = Transitions.from_batch(batch, features, **keys)
             parts.append(part)

@@ -46,7 +46,6 @@ from dataclasses import asdict
 
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from tqdm import tqdm
 
 from torchrl_atc.console.errors import exit_code
 from torchrl_atc.console.options import parse
@@ -57,6 +56,7 @@ from torchrl_atc.keys import ACTIONS, SPEED_UP
 from torchrl_atc.modules import ensemble
 from torchrl_atc.modules.kbsf import KBSFPolicy
 from torchrl_atc.modules.reference import ScheduledBaseline
+from torchrl_atc.progress import progress_bar
 from torchrl_atc.recipes.configs import ARBITER_NAME as NAME, ARBITER_PRESETS as PRESETS, ArbiterConfig as Config
 from torchrl_atc.training import checkpoint, methods
 from torchrl_atc.training.checkpoint import RunDir
@@ -120,7 +120,7 @@ def train(cfg: Config) -> dict:
                              f"different actions that it chose between): nothing to learn from")
         optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
         order = torch.Generator().manual_seed(cfg.seed + r)
-        for _ in tqdm(range(cfg.epochs), desc=f"round {r} epochs", leave=False):
+        for _ in progress_bar(range(cfg.epochs), desc=f"round {r} epochs", leave=False):
             total = 0.0
             for rows in torch.randperm(len(x), generator=order).split(cfg.minibatch):
                 loss = torch.nn.functional.cross_entropy(net(x[rows]), y[rows])

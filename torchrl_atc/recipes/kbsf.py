@@ -34,6 +34,7 @@ from torchrl_atc.evaluation import fly_days
 from torchrl_atc.keys import SLOW_DOWN, SPEED_UP
 from torchrl_atc.modules.reference import ConstantAction, LocalSearch, Perturbed, ScheduledBaseline
 from torchrl_atc.objectives.kbsf import KBSFModel, collect_transitions
+from torchrl_atc.progress import progress_bar
 from torchrl_atc.recipes.configs import KBSF_PRESETS as PRESETS, KBSFConfig as Config
 from torchrl_atc.training import checkpoint
 from torchrl_atc.training.checkpoint import RunDir
@@ -68,7 +69,7 @@ def fit(cfg: Config) -> dict:
         return fly_days(validation, policy, seed=cfg.seed).per_aircraft(n_flights).mean().item()
 
     grid = []
-    for i, width in enumerate(tqdm(cfg.widths, desc="kernel widths")):
+    for i, width in enumerate(progress_bar(cfg.widths, desc="kernel widths")):
         fitted = model.fit(width)
         reward = validation_reward(fitted.policy)
         grid.append({"width": width, "validation_reward_per_aircraft": reward, "iterations": fitted.iterations,

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from torchrl_atc.console.errors import exit_code
 from torchrl_atc.console.options import parse
-from torchrl_atc.data import ensure_default_source
+from torchrl_atc.data import ensure_default_source, load_source
 from torchrl_atc.evaluation.compare import evaluate
 from torchrl_atc.evaluation.registry import TABLE_METHODS, check_target
 from torchrl_atc.evaluation.report import markdown, write
@@ -64,6 +64,7 @@ def run(cfg: Config, command: str) -> dict:
     training = {preset: {name: done[f"{preset} {name}"] for name in own} for preset, own in per_preset.items()}
     plan = asdict(cfg)
     with RolloutRecorder(out / "rollouts.mcap", {"policy": "ensemble", "split": "test", "source": source,
+                                                 "flights": load_source(source).n_flights,
                                                  "seed": cfg.seed, "plan": plan}) as recorder:
         methods = [m for m in TABLE_METHODS if not (cfg.quick and m in configs.PAPER_QUICK_LEAVES_OUT)]
         results = evaluate(methods, cfg.presets, "test", cfg.episodes, out, source, cfg.seed,

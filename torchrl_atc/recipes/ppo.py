@@ -35,7 +35,6 @@ import torch
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from tqdm import tqdm
 
 from torchrl_atc.console.errors import exit_code
 from torchrl_atc.console.options import parse
@@ -44,6 +43,7 @@ from torchrl_atc.keys import MASK
 from torchrl_atc.modules import ensemble
 from torchrl_atc.modules.ppo import aircraft_transitions, minibatch_keys, normalise_advantage, ppo_loss
 from torchrl_atc.modules.reference import ScheduledBaseline
+from torchrl_atc.progress import progress_bar
 from torchrl_atc.recipes.configs import PPO_PRESETS as PRESETS, PPOConfig as Config
 from torchrl_atc.training import checkpoint, methods, ray_backend
 from torchrl_atc.training.checkpoint import RunDir
@@ -133,7 +133,7 @@ def train(cfg: Config) -> dict:
 
     timing = {"collect_seconds": 0.0, "update_seconds": 0.0, "aircraft_steps": 0}
     in_sync = []  # Ray: after each update, whether every worker holds the learner's weights
-    bar = tqdm(total=cfg.frames, initial=frames_done, desc=f"{method.name} frames")
+    bar = progress_bar(total=cfg.frames, initial=frames_done, desc=f"{method.name} frames")
     waited = time.perf_counter()
     for batch in collector:
         t0 = time.perf_counter()

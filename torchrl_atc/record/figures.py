@@ -58,13 +58,14 @@ def plot_day(day: DayTraffic, out: str | Path, dpi: int = 120) -> None:
 
 
 def animate_day(day: DayTraffic, out: str | Path, fps: float = 8.0, every: int = 1, trail: int = TRAIL_STEPS,
-                dpi: int = 80, progress: bool | None = None) -> int:
+                dpi: int = 80, progress: bool = True) -> int:
     """The day as a GIF: a frame per ``every``-th recorded step, the aircraft as arrows along
     their headings with ``trail`` steps of track behind them, those in a loss of separation
-    in red, the time of day in the title. ``progress``: a progress bar (None: when stderr
-    is a terminal). Returns the number of frames written."""
+    in red, the time of day in the title. ``progress``: a progress bar (:mod:`torchrl_atc.progress`:
+    a line a minute when stderr is not a terminal). Returns the number of frames written."""
     from PIL import Image
-    from tqdm import tqdm
+
+    from torchrl_atc.progress import progress_bar
 
     if every < 1 or fps <= 0:
         raise ValueError(f"every must be at least 1 and fps positive, got every={every}, fps={fps}")
@@ -73,7 +74,7 @@ def animate_day(day: DayTraffic, out: str | Path, fps: float = 8.0, every: int =
     fig, ax = _figure(day.extent(), 9.0, 7.5, dpi)
     frames, drawn = [], []
     steps = range(0, len(day.time_s), every)
-    for t in tqdm(steps, desc=Path(out).name, unit="frame", disable=None if progress is None else not progress):
+    for t in progress_bar(steps, desc=Path(out).name, unit="frame", disable=not progress):
         for artist in drawn:
             artist.remove()
         tracks = day.tracks(until=t, steps=trail)
