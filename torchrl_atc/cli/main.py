@@ -10,6 +10,7 @@ commands that run a recipe (``train``, ``paper``) get every argument after their
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from torchrl_atc import __version__
@@ -32,6 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # TorchRL logs INFO lines of its own (each replay buffer's storage): hidden from our commands,
+    # and from the processes they start, unless RL_LOGGING_LEVEL asks for them
+    os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
     parser = build_parser()
     args, forwarded = parser.parse_known_args(argv)
     # the command's own name prefixes its errors, as its parser's do: "torchrl-atc train ppo: error: ..."

@@ -189,7 +189,12 @@ class PaperConfig:
 
 PAPER_QUICK = dict(presets=["medium"], episodes=4)
 """What ``--quick`` changes here; each recipe's own ``QUICK`` sets its budget."""
-PAPER_QUICK_LEAVES_OUT = ("planner_speed_up",)
+PAPER_QUICK_LEAVES_OUT = ("planner", "planner_speed_up")
+"""References ``--quick`` does not fly: the planners are the slowest rows of the table (on so6:italy's
+4 test days the first took over two minutes); the learned methods and the baselines stay."""
+QUICK_MINUTES = {"elsa": 3.3, "so6:italy": 5.9}
+"""How long ``torchrl-atc paper --quick`` took (wall, after install, numba's cache warm) by source, on
+the 2-core AMD EPYC development VM: what the run announces at its start."""
 
 
 RECIPES = {

@@ -46,7 +46,16 @@ PAPER_GAINS = {
 """Gains over the baseline reported by Ghosh et al. (2020), in percent."""
 
 
-"""References ``--quick`` does not fly: the second planner costs about a minute on 4 scenarios."""
+def plan_line(cfg: Config, source: str) -> str:
+    """What the run will do, and how long it took where it was measured (:data:`~torchrl_atc.recipes.configs.QUICK_MINUTES`)."""
+    trainings = ", ".join(_trainings(cfg, cfg.presets[0], source, Path(cfg.out)))
+    flown = [m for m in TABLE_METHODS if not (cfg.quick and m in configs.PAPER_QUICK_LEAVES_OUT)]
+    took = configs.QUICK_MINUTES.get(source) if cfg.quick else None
+    how_long = (f"about {took:g} min on 2 idle cores" if took else
+                "no time measured for this source" if cfg.quick else "hours: 77 min per preset on the ELSA day, 2 cores")
+    return (f"traffic: {source}; trains {trainings} for {', '.join(cfg.presets)} fuel"
+            f"{' on quick budgets' if cfg.quick else ''}, then flies {len(flown)} methods on {cfg.episodes} test "
+            f"scenarios ({how_long})")
 
 
 def run(cfg: Config, command: str) -> dict:
@@ -56,7 +65,7 @@ def run(cfg: Config, command: str) -> dict:
     check_target(cfg.presets, "test", cfg.episodes)  # before hours of training, not after
     start = time.perf_counter()
     source = ensure_default_source(cfg.data_dir)
-    print(f"traffic: {source}")
+    print(plan_line(cfg, source), flush=True)
     out = Path(cfg.out)
     per_preset = {preset: _trainings(cfg, preset, source, out) for preset in cfg.presets}
     done = run_all({f"{preset} {name}": (recipe, settings, tuple(f"{preset} {n}" for n in needs))  # one queue
