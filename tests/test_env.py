@@ -252,6 +252,38 @@ def test_render_draws_the_traffic_on_a_map(make_env):
     env.close()
 
 
+def test_render_takes_torchrls_vmas_arguments(make_env):
+    env = make_env(num_scenarios=2)
+    td = env.reset()
+    for _ in range(30):
+        td = env.rand_step(td)["next"]
+    assert (env.render(mode="rgb_array", agent_index_focus=None, size_px=(160, 120)) ==
+            env.render(env_index=0, size_px=(160, 120))).all()  # the recipes' call: the whole airspace
+    slot = int(td[A, "mask"][1].nonzero()[0])
+    focus = env.render(env_index=1, agent_index_focus=slot, size_px=(160, 120))
+    assert focus.shape == (120, 160, 3) and (focus != env.render(env_index=1, size_px=(160, 120))).any()
+    empty = int((~td[A, "mask"][1]).nonzero()[0])
+    with pytest.raises(ValueError, match=f"agent_index_focus={empty}: slot holds no airborne aircraft"):
+        env.render(env_index=1, agent_index_focus=empty)
+    with pytest.raises(ValueError, match="two scenarios"):
+        env.render(scenario=0, env_index=1)
+    env.close()
+
+
+def test_the_group_takes_the_name_torchrls_recipes_use(make_env):
+    from torchrl_atc.envs.transforms import AircraftReturn, aircraft_returns
+
+    env = TransformedEnv(make_env(group="agents"), AircraftReturn(group="agents"))
+    check_env_specs(env)
+    assert list(env.group_map) == ["agents"] and env.action_key == ("agents", "action")
+    assert env.reward_key == ("agents", "reward") and ("agents", "done") in env.done_keys
+    td = env.rollout(120, break_when_any_done=False)
+    assert A not in td.keys() and td["agents", "mask"].any() and len(aircraft_returns(td, group="agents")) > 0
+    env.close()
+    with pytest.raises(ValueError, match="group must be a name"):
+        make_env(group="done")
+
+
 def test_lookahead_is_observed_when_asked(make_env):
     env = make_env(lookahead=True)
     check_env_specs(env)

@@ -54,10 +54,14 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_atc.keys import GROUP, N_ACTIONS, REWARD
+from torchrl_atc.keys import GROUP, N_ACTIONS
 from torchrl_atc.sim.session import SessionConfig
 
 BACKENDS = ("spawn", "connect", "inproc")
+ROOT_KEYS = ("done", "terminated", "truncated", "scenario", "time_s", "next")
+"""Keys at the root of the env's TensorDicts, which a group may not be named."""
+FOCUS_DEG = 4.0
+"""The width and height of the map around one aircraft (``render(agent_index_focus=...)``), in degrees."""
 _CPU = torch.device("cpu")
 
 
@@ -112,6 +116,9 @@ class ATCEnv(EnvBase):
         timeout_s: the longest one request to the simulator may take.
         data_dir: the data directory on the simulator's side (default: there,
             ``$TORCHRL_ATC_DATA`` or the user cache).
+        group: the name of the agents' group in ``group_map`` and in every key (default
+            ``keys.GROUP``, "aircraft", which this package's policies and transforms read;
+            ``"agents"`` for TorchRL's multi-agent recipes, which name VMAS's group so).
     """
 
     def __init__(
@@ -135,8 +142,12 @@ class ATCEnv(EnvBase):
         timeout_s: float = 60.0,
         data_dir: str | Path | None = None,
         device: str | torch.device = "cpu",
+        group: str = GROUP,
     ):
         super().__init__(batch_size=torch.Size([num_scenarios]), device=device)
+        if not isinstance(group, str) or not group.isidentifier() or group in ROOT_KEYS:
+            raise ValueError(f"group must be a name (an identifier, not one of {', '.join(ROOT_KEYS)}), got {group!r}")
+        self.group = group
         self.session_config = SessionConfig(
             source=source,
             data_dir=None if data_dir is None else str(data_dir),
@@ -161,7 +172,7 @@ class ATCEnv(EnvBase):
             self._close_session()
             raise
         self.n_slots = self.n_agents = self.layout["slots"]
-        self.group_map = {GROUP: [f"{GROUP}_{i}" for i in range(self.n_agents)]}
+        self.group_map = {group: [f"{group}_{i}" for i in range(self.n_agents)]}
         self.max_steps = self.layout["sim_config"]["max_steps"]
         self._reply: tuple[dict, bool] | None = None  # the last reset's or step's reply, and which it was
         self._make_specs()
@@ -197,18 +208,18 @@ class ATCEnv(EnvBase):
         if self.session_config.plan_horizon > 0:
             group["plan"] = Categorical(N_ACTIONS, shape=(b, s), device=self.device)
         self.observation_spec = Composite(
-            {GROUP: group},
+            {self.group: group},
             scenario=Unbounded((b,), dtype=torch.int64, device=self.device),
             time_s=Unbounded((b, 1), dtype=torch.float64, device=self.device),
             shape=(b,),
             device=self.device,
         )
         self.action_spec = Composite(
-            {GROUP: Composite(action=Categorical(N_ACTIONS, shape=(b, s), device=self.device), shape=(b, s))},
+            {self.group: Composite(action=Categorical(N_ACTIONS, shape=(b, s), device=self.device), shape=(b, s))},
             shape=(b,),
         )
         self.reward_spec = Composite(
-            {GROUP: Composite(reward=Unbounded((b, s, 1), device=self.device), shape=(b, s))},
+            {self.group: Composite(reward=Unbounded((b, s, 1), device=self.device), shape=(b, s))},
             shape=(b,),
         )
         self.done_spec = Composite(
@@ -216,7 +227,7 @@ class ATCEnv(EnvBase):
                 "done": Categorical(shape=(b, 1), **flag),
                 "terminated": Categorical(shape=(b, 1), **flag),
                 "truncated": Categorical(shape=(b, 1), **flag),
-                GROUP: Composite(
+                self.group: Composite(
                     done=Categorical(shape=(b, s, 1), **flag),
                     terminated=Categorical(shape=(b, s, 1), **flag),
                     truncated=Categorical(shape=(b, s, 1), **flag),
@@ -234,13 +245,13 @@ class ATCEnv(EnvBase):
         elif tensordict is not None and self._reply is not None:
             # only aircraft-level "_reset" signals (aircraft that left): nothing to restart
             # (a copy: the last step's output views the same reply, and a user may edit either)
-            return self._to_tensordict(*self._reply).exclude(REWARD).clone().update(self._no_agent_done())
+            return self._to_tensordict(*self._reply).exclude((self.group, "reward")).clone().update(self._no_agent_done())
         out = self._session.reset(which)
         self._reply = out, False
         return self._to_tensordict(out, step=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get((GROUP, "action")).cpu().numpy().astype(np.int8)
+        action = tensordict.get((self.group, "action")).cpu().numpy().astype(np.int8)
         out = self._session.step(action)
         self._reply = out, True  # kept as numpy: an output TensorDict is only rebuilt when asked for
         return self._to_tensordict(out, step=True)
@@ -249,18 +260,34 @@ class ATCEnv(EnvBase):
         if seed is not None:
             self._session.seed(int(seed))
 
-    def render(self, mode: str = "rgb_array", scenario: int = 0, size_px: tuple[int, int] = (800, 600)):
+    def render(self, mode: str = "rgb_array", scenario: int | None = None, size_px: tuple[int, int] = (800, 600), *,
+               env_index: int | None = None, agent_index_focus: int | None = None):
         """The traffic of one scenario, as last observed, on a map of the day's airspace
         (coastlines and borders; :func:`torchrl_atc.maps.traffic_rgb_array`): a [H, W, 3]
-        uint8 array. Aircraft that lost separation in the last step are red."""
+        uint8 array. Aircraft that lost separation in the last step are red.
+
+        ``env_index`` and ``agent_index_focus`` are VMAS's names, which TorchRL's recipes pass:
+        ``env_index`` is ``scenario`` (default 0); ``agent_index_focus``, a slot, centres the map
+        on that slot's aircraft, :data:`FOCUS_DEG` wide (None: the whole airspace)."""
         if mode != "rgb_array":
             raise ValueError(f"ATCEnv renders mode='rgb_array' only (no screen), got {mode!r}")
+        if scenario is not None and env_index is not None and scenario != env_index:
+            raise ValueError(f"scenario={scenario} and env_index={env_index} name two scenarios: give one")
+        scenario = scenario if scenario is not None else env_index or 0
         if self._reply is None:
             raise RuntimeError("reset the environment before rendering it")
         from torchrl_atc.maps import clock, traffic_rgb_array
 
         last = self._to_tensordict(*self._reply)
-        group = last[GROUP][scenario]
+        group = last[self.group][scenario]
+        extent = self.layout["extent_deg"]
+        if agent_index_focus is not None:
+            if not 0 <= agent_index_focus < self.n_slots or not bool(group["mask"][agent_index_focus]):
+                raise ValueError(f"agent_index_focus={agent_index_focus}: slot holds no airborne aircraft in scenario "
+                                 f"{scenario} (slots 0..{self.n_slots - 1}; see ({self.group!r}, 'mask'))")
+            own = group["local"][agent_index_focus].double()
+            lat, lon = (float(torch.rad2deg(own[self.layout["local_features"].index(n)])) for n in ("lat_rad", "lon_rad"))
+            extent = (lon - FOCUS_DEG / 2, lon + FOCUS_DEG / 2, lat - FOCUS_DEG / 2, lat + FOCUS_DEG / 2)
         mask, local = group["mask"], group["local"][group["mask"]].double()
         column = {name: i for i, name in enumerate(self.layout["local_features"])}
         heading = torch.atan2(local[:, column["heading_sin"]], local[:, column["heading_cos"]])
@@ -270,7 +297,7 @@ class ATCEnv(EnvBase):
         return traffic_rgb_array(torch.rad2deg(local[:, column["lat_rad"]]).numpy(),
                                  torch.rad2deg(local[:, column["lon_rad"]]).numpy(), conflict.numpy(),
                                  heading_deg=torch.rad2deg(heading).numpy(), title=title,
-                                 extent=self.layout["extent_deg"], size_px=size_px)
+                                 extent=extent, size_px=size_px)
 
     def lookahead(self) -> torch.Tensor:
         """[B, S, N_ACTIONS] each slot's global next-step reward for each of its actions."""
@@ -319,7 +346,7 @@ class ATCEnv(EnvBase):
             group["plan"] = t(out["plan"])
         td = TensorDict._new_unsafe(
             {
-                GROUP: TensorDict._new_unsafe(group, batch_size=torch.Size((b, s)), device=_CPU),
+                self.group: TensorDict._new_unsafe(group, batch_size=torch.Size((b, s)), device=_CPU),
                 "scenario": t(out["scenario"]),
                 "time_s": t(out["time_s"].reshape(b, 1)),
                 "done": t(out["done"].reshape(b, 1)),
@@ -347,7 +374,7 @@ class ATCEnv(EnvBase):
     def _no_agent_done(self) -> TensorDict:
         b, s = self.batch_size[0], self.n_slots
         zeros = torch.zeros(b, s, 1, dtype=torch.bool, device=self.device)
-        return TensorDict({GROUP: {"done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone()}},
+        return TensorDict({self.group: {"done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone()}},
                           batch_size=(b,))
 
     def __reduce__(self):

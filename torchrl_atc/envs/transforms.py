@@ -91,23 +91,27 @@ class AircraftReturn(RewardSum):
     sum is kept only while the slot holds an aircraft: a slot is always empty for at least one
     step between two aircraft (the slot map frees a leaver's slot at the next observation), so
     every aircraft starts from zero, and the value at its exit transition is its whole return.
-    Scenarios that restart (root ``"_reset"``) start from zero too.
+    Scenarios that restart (root ``"_reset"``) start from zero too. ``group``: the env's group
+    (``ATCEnv(group=...)``), where the keys are.
     """
 
-    def __init__(self, in_key=REWARD, out_key=EPISODE_REWARD):
+    def __init__(self, in_key=None, out_key=None, group: str = GROUP):
+        in_key, out_key = in_key or (group, REWARD[-1]), out_key or (group, EPISODE_REWARD[-1])
         super().__init__(in_keys=[in_key], out_keys=[out_key], reset_keys=["_reset"])
+        self.mask_key = (group, MASK[-1])
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         (in_key,), (out_key,) = self.in_keys, self.out_keys
         reward = next_tensordict.get(in_key)
-        held = tensordict.get(MASK).unsqueeze(-1)  # the slot's aircraft flew this transition
+        held = tensordict.get(self.mask_key).unsqueeze(-1)  # the slot's aircraft flew this transition
         previous = tensordict.get(out_key, torch.zeros_like(reward))
         next_tensordict.set(out_key, torch.where(held, previous + reward, torch.zeros_like(reward)))
         return next_tensordict
 
 
-def aircraft_returns(rollout: TensorDictBase, key=EPISODE_REWARD) -> torch.Tensor:
+def aircraft_returns(rollout: TensorDictBase, key=None, group: str = GROUP) -> torch.Tensor:
     """[n] the return of every aircraft that left (or was cut off by the horizon) in a rollout
     of an env with :class:`AircraftReturn`: the reward per aircraft is its mean."""
-    ended = rollout.get(("next", *DONE)).squeeze(-1) & rollout.get(MASK)
+    key = key or (group, EPISODE_REWARD[-1])
+    ended = rollout.get(("next", group, DONE[-1])).squeeze(-1) & rollout.get((group, MASK[-1]))
     return rollout.get(("next", *key)).squeeze(-1)[ended]
