@@ -37,3 +37,54 @@ def test_kbsf_learns_cartpole_through_torchrls_gym_env():
     rollout = env.rollout(50, out["policy"])  # a TensorDictModule that writes the action's index
     assert rollout["action"].dtype == torch.int64 and set(rollout["action"].tolist()) <= {0, 1}
     env.close()
+
+
+def test_torchrls_value_based_marl_pieces_train_on_atcenv(synthetic_day):
+    # TorchRL's IQL (sota-implementations/multiagent/iql.py) built from its public pieces on
+    # ATCEnv(group="agents"): the same keys as on VMAS; only the recipe's DoneTransform goes
+    # (ATCEnv's per-aircraft done keys are already there). DQNLoss has no mask: padded slots,
+    # all zeros, are fitted too, towards the zero reward they get
+    from torch import nn
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+    from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule, SafeSequential
+    from torchrl.objectives import DQNLoss, SoftUpdate, ValueEstimators
+
+    from torchrl_atc.envs import ATCEnv
+
+    torch.manual_seed(0)
+    env = ATCEnv(synthetic_day, split="train", num_scenarios=2, max_steps=30, backend="inproc", group="agents")
+    net = MultiAgentMLP(n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
+                        n_agent_outputs=env.full_action_spec["agents", "action"].space.n, n_agents=env.n_agents,
+                        centralised=False, share_params=True, depth=2, num_cells=64, activation_class=nn.Tanh)
+    module = TensorDictModule(net, in_keys=[("agents", "observation")], out_keys=[("agents", "action_value")])
+    value_module = QValueModule(action_value_key=("agents", "action_value"),
+                                out_keys=[env.action_key, ("agents", "action_value"), ("agents", "chosen_action_value")],
+                                spec=env.full_action_spec_unbatched, action_space=None)
+    qnet = SafeSequential(module, value_module)
+    explore = TensorDictSequential(qnet, EGreedyModule(eps_init=0.3, eps_end=0, annealing_num_steps=120,
+                                                       action_key=env.action_key, spec=env.full_action_spec_unbatched))
+    collector = Collector(env, explore, frames_per_batch=60, total_frames=180, auto_register_policy_transforms=False)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(60), sampler=SamplerWithoutReplacement(), batch_size=20)
+    loss_module = DQNLoss(qnet, delay_value=True)
+    loss_module.set_keys(action_value=("agents", "action_value"), action=env.action_key,
+                         value=("agents", "chosen_action_value"), reward=env.reward_key, done=("agents", "done"),
+                         terminated=("agents", "terminated"))
+    loss_module.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
+    updater = SoftUpdate(loss_module, eps=0.95)
+    optim = torch.optim.Adam(loss_module.parameters(), 1e-3)
+    losses = []
+    for data in collector:
+        buffer.extend(data.reshape(-1))
+        for _ in range(3):
+            loss = loss_module(buffer.sample())["loss"]
+            loss.backward()
+            optim.step()
+            optim.zero_grad()
+            updater.step()
+            losses.append(loss.item())
+        explore[1].step(frames=data.numel())
+    collector.shutdown()
+    env.close()
+    assert len(losses) == 9 and all(math.isfinite(v) and v > 0 for v in losses)

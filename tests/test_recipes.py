@@ -137,14 +137,16 @@ def test_learning_ablations_recipe_quick_pairs_each_variant_with_the_reference(t
 def test_paper_recipe_quick_is_the_readme_main_command(paper_quick):
     tmp_path, results, printed = paper_quick
     table = results["presets"]["medium"]
-    assert list(table) == ["baseline", "speed_up", "slow_down", "local_search", "planner", "kbsf", "ppo", "ddmarl",
-                           "ensemble", "ensemble_taught"]
+    assert list(table) == ["baseline", "speed_up", "slow_down", "local_search", "kbsf", "ppo", "ddmarl",
+                           "ensemble", "ensemble_taught"]  # every method against the baseline; no planner (slowest)
+    assert printed.startswith("traffic: elsa; trains kbsf, ppo, ddmarl, ensemble, ensemble_taught for medium fuel on "
+                              f"quick budgets, then flies 9 methods on 4 test scenarios (about "
+                              f"{configs.QUICK_MINUTES['elsa']:g} min on 2 idle cores)")  # what, and how long
     assert set(table["ensemble_taught"]["arbitration"]) == {"kbsf", "deep_marl"}  # flown as an ensemble
     unavoidable = results["unavoidable_losses_of_separation"]
     assert len(unavoidable) == configs.PAPER_QUICK["episodes"]
     for row in table.values():  # no policy goes below what no speed choice can prevent
         assert all(los >= u for los, u in zip(row["losses_of_separation_per_scenario"], unavoidable))
-    assert table["planner"]["reward_per_aircraft"] > table["local_search"]["reward_per_aircraft"]
     assert set(results["paired"]["medium"]) >= {"ensemble - kbsf", "ensemble - ppo", "kbsf - speed_up",
                                                 "ensemble_taught - kbsf", "ensemble_taught - ensemble"}
     md = (tmp_path / "results.md").read_text()

@@ -192,7 +192,7 @@ PAPER_QUICK = dict(presets=["medium"], episodes=4)
 PAPER_QUICK_LEAVES_OUT = ("planner", "planner_speed_up")
 """References ``--quick`` does not fly: the planners are the slowest rows of the table (on so6:italy's
 4 test days the first took over two minutes); the learned methods and the baselines stay."""
-QUICK_MINUTES = {"elsa": 3.3, "so6:italy": 5.9}
+QUICK_MINUTES = {"elsa": 3.1, "so6:italy": 4.8}
 """How long ``torchrl-atc paper --quick`` took (wall, after install, numba's cache warm) by source, on
 the 2-core AMD EPYC development VM: what the run announces at its start."""
 
