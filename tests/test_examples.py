@@ -88,3 +88,61 @@ def test_torchrls_value_based_marl_pieces_train_on_atcenv(synthetic_day):
     collector.shutdown()
     env.close()
     assert len(losses) == 9 and all(math.isfinite(v) and v > 0 for v in losses)
+
+
+def test_torchrls_continuous_mappo_pieces_train_on_atcenv(synthetic_day):
+    # TorchRL's MAPPO recipe as published, continuous: a TanhNormal actor over ATCEnv's bounded
+    # speed change (continuous_actions=True), keys under "agents"; the recipe's DoneTransform goes
+    # (ATCEnv has per-aircraft done keys) and the loss masks the padded slots
+    from tensordict.nn import TensorDictModule
+    from tensordict.nn.distributions import NormalParamExtractor
+    from torch import nn
+    from torchrl.collectors import Collector
+    from torchrl.envs.utils import check_env_specs
+    from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, ValueOperator
+    from torchrl.objectives import ClipPPOLoss, ValueEstimators
+
+    from torchrl_atc.envs import ATCEnv
+
+    torch.manual_seed(0)
+    env = ATCEnv(synthetic_day, split="train", num_scenarios=2, max_steps=30, continuous_actions=True, group="agents")
+    check_env_specs(env)  # over the spawned server: float actions cross the bridge
+    width = env.full_action_spec[env.action_key].shape[-1]  # the recipe's env.action_spec.shape[-1] (a leaf there)
+    assert width == 1 and env.full_action_spec["agents", "action"].space.high.max() == 1
+    actor_net = nn.Sequential(
+        MultiAgentMLP(n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
+                      n_agent_outputs=2 * width, n_agents=env.n_agents, centralised=False,
+                      share_params=True, depth=2, num_cells=64, activation_class=nn.Tanh),
+        NormalParamExtractor())
+    policy = ProbabilisticActor(
+        TensorDictModule(actor_net, in_keys=[("agents", "observation")], out_keys=[("agents", "loc"), ("agents", "scale")]),
+        spec=env.full_action_spec_unbatched, in_keys=[("agents", "loc"), ("agents", "scale")], out_keys=[env.action_key],
+        distribution_class=TanhNormal, return_log_prob=True,
+        distribution_kwargs={"low": env.full_action_spec_unbatched["agents", "action"].space.low,
+                             "high": env.full_action_spec_unbatched["agents", "action"].space.high})
+    critic = ValueOperator(MultiAgentMLP(n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
+                                         n_agent_outputs=1, n_agents=env.n_agents, centralised=True, share_params=True,
+                                         depth=2, num_cells=64, activation_class=nn.Tanh),
+                           in_keys=[("agents", "observation")])
+    loss = ClipPPOLoss(actor_network=policy, critic_network=critic, clip_epsilon=0.2, normalize_advantage=False)
+    loss.set_keys(reward=env.reward_key, action=env.action_key, done=("agents", "done"),
+                  terminated=("agents", "terminated"))
+    loss.loss_mask_key = ("agents", "mask")
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.9)
+    optim = torch.optim.Adam(loss.parameters(), 3e-4)
+    collector = Collector(env, policy, frames_per_batch=60, total_frames=120, auto_register_policy_transforms=False)
+    seen = []
+    for data in collector:
+        with torch.no_grad():
+            loss.value_estimator(data, params=loss.critic_network_params, target_params=loss.target_critic_network_params)
+        values = loss(data.reshape(-1))
+        total = values["loss_objective"] + values["loss_critic"] + values["loss_entropy"]
+        total.backward()
+        optim.step()
+        optim.zero_grad()
+        actions = data["agents", "action"][data["agents", "mask"]]
+        seen.append((total.item(), actions.abs().max().item(), actions.std().item()))
+        collector.update_policy_weights_()
+    collector.shutdown()
+    env.close()
+    assert all(math.isfinite(t) and 0 < peak <= 1 and spread > 0 for t, peak, spread in seen)  # real, bounded changes

@@ -421,7 +421,8 @@ def test_actions_that_are_not_whole_numbers_are_refused_not_truncated(settings):
     out = session.reset()
     while not out["mask"].any():  # until the first aircraft is airborne
         out = session.step(keep)
-    with pytest.raises(ValueError, match="actions must be integers 0, 1 or 2, got dtype float32"):
+    with pytest.raises(ValueError, match="actions must be integers 0, 1 or 2 .*continuous_actions=True.*, got dtype "
+                                         "float32"):
         session.step(np.full((1, session.n_slots), 1.7, dtype=np.float32))
     with pytest.raises(ValueError, match="0 \\(slow down\\), 1 \\(keep\\) or 2"):
         session.step(np.full((1, session.n_slots), 3, dtype=np.int8))

@@ -261,6 +261,41 @@ def test_horizon_cap_truncates_and_keeps_aircraft():
         sim.step(np.array([KEEP]))
 
 
+def test_continuous_actions_move_the_speed_by_that_many_steps():
+    cfg = SimConfig(continuous_actions=True)
+    sim = Simulator(plans([eastbound(0.0, 0.0, 2000.0, V, 0.0)]), cfg)
+    sim.reset(np.zeros((1, 1)))
+    speeds = [sim.step(np.array([u], dtype=np.float32)).observation.local[0, SPEED] for u in (0.5, 0.5, -0.25, 1.0)]
+    # offsets 2.5, 5, 3.75, 8.75 m/s (δ = 5 m/s), then 4 × 0.9 = 3.6 steps stop at the band's 20 m/s
+    assert speeds == pytest.approx([V + 2.5, V + 5.0, V + 3.75, V + 8.75], abs=1e-4)
+    for _ in range(4):
+        r = sim.step(np.array([0.9]))
+    assert r.observation.local[0, SPEED] == pytest.approx(V + cfg.max_speed_offset_mps, abs=1e-4)
+    assert sim.step(np.array([SLOW_DOWN])).observation.local[0, SPEED] == pytest.approx(V + 15.0, abs=1e-4)  # ints too
+    for bad in (1.5, np.nan, -np.inf):
+        with pytest.raises(ValueError, match="finite numbers in \\[-1, 1\\]"):
+            sim.step(np.array([bad]))
+    discrete = Simulator(plans([eastbound(0.0, 0.0, 300.0, V, 0.0)]))
+    discrete.reset(np.zeros((1, 1)))
+    with pytest.raises(ValueError, match="continuous_actions=True"):  # a float on a discrete simulator
+        discrete.step(np.array([0.5]))
+
+
+def test_continuous_extremes_fly_the_three_actions_bit_for_bit(synthetic_day):
+    from torchrl_atc.data import ScenarioSet, load_source
+
+    day = load_source(synthetic_day)
+    shifts = ScenarioSet.of_split(day, "test").shifts_batch(np.arange(2))
+    discrete, continuous = Simulator(day), Simulator(day, SimConfig(continuous_actions=True))
+    a, b = discrete.reset(shifts), continuous.reset(shifts)
+    rng = np.random.default_rng(0)
+    while not (a.done | a.truncated).all():
+        choice = rng.integers(0, 3, len(a.observation.ids))
+        a, b = discrete.step(choice), continuous.step((choice - KEEP).astype(np.float32))
+        assert np.array_equal(a.observation.local, b.observation.local)
+        assert np.array_equal(a.transition.reward, b.transition.reward)
+
+
 def test_bad_actions_are_refused():
     sim = Simulator(plans([eastbound(0.0, 0.0, 300.0, V, 0.0)]))
     sim.reset(np.zeros((1, 1)))

@@ -104,7 +104,9 @@ class SimClient:
         return self.request(P.RESET, arrays=arrays).arrays
 
     def step(self, action: np.ndarray) -> dict:
-        return self.request(P.STEP, arrays={"action": np.asarray(action, dtype=np.int8)}).arrays
+        action = np.asarray(action)  # floats: continuous actions (SimConfig.continuous_actions), else 0, 1, 2
+        action = action.astype(np.float32 if action.dtype.kind == "f" else np.int8)
+        return self.request(P.STEP, arrays={"action": action}).arrays
 
     def lookahead(self) -> dict:
         return self.request(P.LOOKAHEAD).arrays

@@ -20,7 +20,7 @@ Requests and their replies (a reply has the request's kind | ``REPLY``):
                it reconfigures that one
     SEED       meta: seed -> the order in which scenarios are drawn restarts from it
     RESET      arrays: which [B] bool (optional) -> the observation of the whole batch
-    STEP       arrays: action [B, S] int8 -> the transition and the next observation
+    STEP       arrays: action [B, S] int8 (float32 with continuous_actions) -> the transition and the next observation
                (the arrays of a reply: :mod:`torchrl_atc.sim.session`)
     LOOKAHEAD  -> global next-step reward of each slot's three actions [B, S, 3]
     CLOSE      -> the session ends

@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_atc.keys import GROUP, N_ACTIONS
@@ -116,6 +116,10 @@ class ATCEnv(EnvBase):
         timeout_s: the longest one request to the simulator may take.
         data_dir: the data directory on the simulator's side (default: there,
             ``$TORCHRL_ATC_DATA`` or the user cache).
+        continuous_actions: False (default): ("aircraft", "action") [B, S] is one of the paper's
+            three actions, an integer. True: [B, S, 1], a float in [−1, 1], the speed change in
+            speed steps δ (−1, 0, +1 fly as slow down, keep, speed up), as VMAS's flag of the
+            same name: what TorchRL's TanhNormal actors output (``SimConfig.continuous_actions``).
         group: the name of the agents' group in ``group_map`` and in every key (default
             ``keys.GROUP``, "aircraft", which this package's policies and transforms read;
             ``"agents"`` for TorchRL's multi-agent recipes, which name VMAS's group so).
@@ -142,6 +146,7 @@ class ATCEnv(EnvBase):
         timeout_s: float = 60.0,
         data_dir: str | Path | None = None,
         device: str | torch.device = "cpu",
+        continuous_actions: bool = False,
         group: str = GROUP,
     ):
         super().__init__(batch_size=torch.Size([num_scenarios]), device=device)
@@ -157,7 +162,8 @@ class ATCEnv(EnvBase):
             reward=reward,
             seed=int(seed),
             slots=slots,
-            options=dict(sim_options or {}) | ({} if max_steps is None else {"max_steps": max_steps}),
+            options=dict(sim_options or {}) | ({} if max_steps is None else {"max_steps": max_steps})
+            | ({"continuous_actions": True} if continuous_actions else {}),
             lookahead=bool(lookahead),
             plan_horizon=int(plan_horizon),
             plan_coordinated=bool(plan_coordinated),
@@ -174,6 +180,7 @@ class ATCEnv(EnvBase):
         self.n_slots = self.n_agents = self.layout["slots"]
         self.group_map = {group: [f"{group}_{i}" for i in range(self.n_agents)]}
         self.max_steps = self.layout["sim_config"]["max_steps"]
+        self.continuous_actions = bool(self.layout["sim_config"].get("continuous_actions", False))
         self._reply: tuple[dict, bool] | None = None  # the last reset's or step's reply, and which it was
         self._make_specs()
 
@@ -214,10 +221,11 @@ class ATCEnv(EnvBase):
             shape=(b,),
             device=self.device,
         )
-        self.action_spec = Composite(
-            {self.group: Composite(action=Categorical(N_ACTIONS, shape=(b, s), device=self.device), shape=(b, s))},
-            shape=(b,),
-        )
+        if self.continuous_actions:
+            action = Bounded(-1.0, 1.0, shape=(b, s, 1), dtype=torch.float32, device=self.device)
+        else:
+            action = Categorical(N_ACTIONS, shape=(b, s), device=self.device)
+        self.action_spec = Composite({self.group: Composite(action=action, shape=(b, s))}, shape=(b,))
         self.reward_spec = Composite(
             {self.group: Composite(reward=Unbounded((b, s, 1), device=self.device), shape=(b, s))},
             shape=(b,),
@@ -251,7 +259,11 @@ class ATCEnv(EnvBase):
         return self._to_tensordict(out, step=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get((self.group, "action")).cpu().numpy().astype(np.int8)
+        action = tensordict.get((self.group, "action")).cpu().numpy()
+        if self.continuous_actions:
+            action = action.reshape(action.shape[:2]).astype(np.float32)
+        else:
+            action = action.astype(np.int8)
         out = self._session.step(action)
         self._reply = out, True  # kept as numpy: an output TensorDict is only rebuilt when asked for
         return self._to_tensordict(out, step=True)

@@ -141,6 +141,9 @@ class RolloutRecorder:
         env step's output (root observation and action, with the ``"next"`` entries)."""
         if not preset or "/" in preset:
             raise ValueError(f"preset must be a non-empty name without '/', got {preset!r}")
+        if td.get(ACTION).is_floating_point():
+            raise ValueError("a rollout log records the three speed actions (integers); an env with "
+                             "continuous_actions=True cannot be recorded yet")
         mask = td.get(MASK)
         nxt = td.get("next")
         for b in range(mask.shape[0]):

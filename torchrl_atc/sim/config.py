@@ -124,6 +124,11 @@ class SimConfig:
 
     speed_step_mps: float = 5.0
     """Choice: δ of the action space, about 10 kt, the granularity of ATC speed instructions."""
+    continuous_actions: bool = False
+    """False: the paper's three actions, 0 slow down, 1 keep, 2 speed up (integers), each moving
+    the speed offset by −δ, 0 or +δ. True: also a continuous one, a float in [−1, 1] per agent
+    that moves it by that many δ (so −1, 0, +1 fly exactly as the three), for policies with a
+    bounded continuous output (TorchRL's TanhNormal actors). Integers keep their meaning."""
     max_speed_offset_mps: float = 20.0
     """Choice: v_min/v_max are the scheduled speed ∓ 20 m/s (about ±9 % of a 228 m/s
     cruise, Mach ±0.07 at FL350): a per-aircraft band, because the fleet mixes types whose

@@ -337,17 +337,25 @@ class Simulator:
 
     # ---------------------------------------------------------------- internals
     def _offsets_after(self, actions: np.ndarray, agents: np.ndarray) -> np.ndarray:
+        """The speed offsets after ``actions``: integers 0, 1, 2 (−δ, 0, +δ), or, with
+        ``SimConfig.continuous_actions``, floats in [−1, 1] (that many δ)."""
         if actions.shape != agents.shape:
             raise ValueError(f"expected {agents.shape[0]} actions (one per agent), got shape {actions.shape}")
-        if actions.dtype.kind not in "iu":  # a float 1.7 would be truncated to "keep" unseen
-            raise ValueError(f"actions must be integers 0, 1 or 2, got dtype {actions.dtype}")
-        if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
-            raise ValueError("actions must be 0 (slow down), 1 (keep) or 2 (speed up)")
         cfg = self.config
+        if actions.dtype.kind == "f" and cfg.continuous_actions:
+            if actions.size and not (np.isfinite(actions).all() and np.abs(actions).max() <= 1.0):
+                raise ValueError("continuous actions must be finite numbers in [-1, 1] (speed steps), got "
+                                 f"{actions[~(np.abs(actions) <= 1.0)][:3].tolist()}")
+            change = actions.astype(np.float64) * cfg.speed_step_mps
+        else:
+            if actions.dtype.kind not in "iu":  # a float 1.7 would be truncated to "keep" unseen
+                raise ValueError(f"actions must be integers 0, 1 or 2 (floats in [-1, 1] need "
+                                 f"SimConfig(continuous_actions=True)), got dtype {actions.dtype}")
+            if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
+                raise ValueError("actions must be 0 (slow down), 1 (keep) or 2 (speed up)")
+            change = (actions - KEEP) * cfg.speed_step_mps
         offset = self.offset_mps.copy()
-        offset[agents] = np.clip(
-            offset[agents] + (actions - KEEP) * cfg.speed_step_mps, -cfg.max_speed_offset_mps, cfg.max_speed_offset_mps
-        )
+        offset[agents] = np.clip(offset[agents] + change, -cfg.max_speed_offset_mps, cfg.max_speed_offset_mps)
         return offset
 
     def _entering(self) -> np.ndarray:
