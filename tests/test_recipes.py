@@ -42,7 +42,7 @@ def test_recipe_options_come_from_the_config_with_help_and_presets(capsys):
         kbsf.main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "--validation-scenarios INT validation scenarios that score each width (default: 4)" in text
-    assert "--quick a budget that runs in about a minute (samples=40000," in text
+    assert "--quick a smoke-test budget: 20 s on the ELSA day, 28 s on so6:italy (2 cores) (samples=40000," in text
     with pytest.raises(SystemExit):
         kbsf.main(["--states", "many"])
     assert "invalid int value: 'many'" in capsys.readouterr().err

@@ -2,7 +2,7 @@
 addition to the paper's Algorithm 2).
 
     torchrl-atc train ensemble_taught --reward low   # after train kbsf and train ppo
-    torchrl-atc train ensemble_taught --quick        # about a minute
+    torchrl-atc train ensemble_taught --quick        # about a minute on the ELSA day
 
 ``torchrl-atc train ensemble_taught`` runs this recipe as ``python -m torchrl_atc.recipes.arbiter``.
 

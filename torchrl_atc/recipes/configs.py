@@ -66,8 +66,8 @@ class KBSFConfig:
 
 
 KBSF_QUICK = dict(samples=40_000, states=150, widths=[1.0, 3.0, 10.0], validation_scenarios=2, collect_scenarios=8)
-"""The budget of ``--quick``: about a minute."""
-KBSF_PRESETS = {"quick": (KBSF_QUICK, "a budget that runs in about a minute")}
+"""The budget of ``--quick``: 20 s on the ELSA day, 28 s on so6:italy (wall, 2-core dev VM; ``benchmarks/quick.py``)."""
+KBSF_PRESETS = {"quick": (KBSF_QUICK, "a smoke-test budget: 20 s on the ELSA day, 28 s on so6:italy (2 cores)")}
 
 
 @dataclass
@@ -129,8 +129,10 @@ class PPOConfig:
 
 
 PPO_QUICK = dict(frames=3_200, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
-"""The budget of ``--quick``: about a minute."""
-PPO_PRESETS = {"quick": (PPO_QUICK, "a budget that runs in about a minute")}
+"""The budget of ``--quick``: 46-58 s on the ELSA day, 75-86 s on so6:italy for ppo, ddmarl and
+ensemble (wall, 2-core dev VM; ``benchmarks/quick.py``)."""
+PPO_PRESETS = {"quick": (PPO_QUICK, "a smoke-test budget: about a minute on the ELSA day, 1.5 min on so6:italy "
+                                    "(2 cores)")}
 
 
 @dataclass
@@ -164,8 +166,9 @@ class ArbiterConfig:
 
 
 ARBITER_QUICK = dict(rounds=2, days=1, epochs=10, confidences=[0.5, 0.99], validation_scenarios=2)
-"""The budget of ``--quick``: about a minute (78 s on a 2-core AMD EPYC)."""
-ARBITER_PRESETS = {"quick": (ARBITER_QUICK, "a budget that runs in about a minute")}
+"""The budget of ``--quick``: 51 s on the ELSA day, 92 s on so6:italy (wall, 2-core dev VM; ``benchmarks/quick.py``)."""
+ARBITER_PRESETS = {"quick": (ARBITER_QUICK, "a smoke-test budget: about a minute on the ELSA day, 1.5 min on "
+                                            "so6:italy (2 cores)")}
 
 
 @dataclass

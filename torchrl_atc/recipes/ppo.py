@@ -1,6 +1,6 @@
 """PPO on a real day for the paper's three PPO-trained methods, with TorchRL's parts.
 
-    torchrl-atc train ppo --quick                     # shared PPO ("deep MARL"), about a minute
+    torchrl-atc train ppo --quick                     # shared PPO ("deep MARL"), about a minute on the ELSA day
     torchrl-atc train ddmarl --reward conflict_only   # Brittain & Wei on their own reward
     torchrl-atc train ensemble                        # the arbitrator over KBSF and deep MARL
     torchrl-atc train ppo --frames 200000 --workers 2 --reward low
