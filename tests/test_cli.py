@@ -85,7 +85,7 @@ def test_train_and_paper_show_the_recipes_own_options(capsys):
         main(["train", "ddmarl", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert exit_.value.code == 0 and text.startswith("usage: torchrl-atc train ddmarl ")
-    assert "--minibatch-of STR what a minibatch samples" in text and "--quick a budget" in text
+    assert "--minibatch-of STR what a minibatch samples" in text and "--quick a smoke-test budget" in text
     assert "--method STR" not in text  # the sub-command fixed it
     with pytest.raises(SystemExit):
         main(["paper", "--help"])
