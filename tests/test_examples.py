@@ -146,3 +146,68 @@ def test_torchrls_continuous_mappo_pieces_train_on_atcenv(synthetic_day):
     collector.shutdown()
     env.close()
     assert all(math.isfinite(t) and 0 < peak <= 1 and spread > 0 for t, peak, spread in seen)  # real, bounded changes
+
+
+@pytest.mark.parametrize("mixer_type", ["qmix", "vdn"])
+def test_torchrls_qmix_vdn_recipe_runs_on_atcenv_as_published(synthetic_day, mixer_type):
+    # TorchRL's qmix_vdn.py (sota-implementations/multiagent/) line for line but Hydra, with
+    # ATCEnv(group="agents") in VmasEnv's place: a team value over the slots, mixed from the
+    # agents' chosen values, trained on the root reward and done (no per-aircraft keys needed)
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torch import nn
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+    from torchrl.envs import RewardSum, TransformedEnv
+    from torchrl.modules import EGreedyModule, MultiAgentMLP, QMixer, QValueModule, SafeSequential, VDNMixer
+    from torchrl.objectives import QMixerLoss, SoftUpdate, ValueEstimators
+
+    from torchrl_atc.envs import ATCEnv
+
+    torch.manual_seed(0)
+    env = ATCEnv(synthetic_day, split="train", num_scenarios=2, max_steps=30, backend="inproc", group="agents")
+    env = TransformedEnv(env, RewardSum(in_keys=[env.reward_key], out_keys=[("agents", "episode_reward")]))
+    net = MultiAgentMLP(n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
+                        n_agent_outputs=env.full_action_spec["agents", "action"].space.n, n_agents=env.n_agents,
+                        centralised=False, share_params=True, depth=2, num_cells=64, activation_class=nn.Tanh)
+    module = TensorDictModule(net, in_keys=[("agents", "observation")], out_keys=[("agents", "action_value")])
+    value_module = QValueModule(action_value_key=("agents", "action_value"),
+                                out_keys=[env.action_key, ("agents", "action_value"), ("agents", "chosen_action_value")],
+                                spec=env.full_action_spec_unbatched, action_space=None)
+    qnet = SafeSequential(module, value_module)
+    explore = TensorDictSequential(qnet, EGreedyModule(eps_init=0.3, eps_end=0, annealing_num_steps=60,
+                                                       action_key=env.action_key, spec=env.full_action_spec_unbatched))
+    if mixer_type == "qmix":
+        mixer = TensorDictModule(QMixer(state_shape=env.observation_spec_unbatched["agents", "observation"].shape,
+                                        mixing_embed_dim=32, n_agents=env.n_agents, device="cpu"),
+                                 in_keys=[("agents", "chosen_action_value"), ("agents", "observation")],
+                                 out_keys=["chosen_action_value"])
+    else:
+        mixer = TensorDictModule(VDNMixer(n_agents=env.n_agents, device="cpu"),
+                                 in_keys=[("agents", "chosen_action_value")], out_keys=["chosen_action_value"])
+    collector = Collector(env, explore, frames_per_batch=60, total_frames=120, auto_register_policy_transforms=False)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(60), sampler=SamplerWithoutReplacement(), batch_size=20)
+    loss_module = QMixerLoss(qnet, mixer, delay_value=True)
+    loss_module.set_keys(action_value=("agents", "action_value"), local_value=("agents", "chosen_action_value"),
+                         global_value="chosen_action_value", action=env.action_key)
+    loss_module.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
+    updater = SoftUpdate(loss_module, eps=0.95)
+    optim = torch.optim.Adam(loss_module.parameters(), 1e-3)
+    losses = []
+    for data in collector:
+        data.set(("next", "reward"), data.get(("next", env.reward_key)).mean(-2))  # the recipe's team reward
+        del data["next", env.reward_key]
+        data.set(("next", "episode_reward"), data.get(("next", "agents", "episode_reward")).mean(-2))
+        del data["next", "agents", "episode_reward"]
+        buffer.extend(data.reshape(-1))
+        for _ in range(3):
+            loss = loss_module(buffer.sample())["loss"]
+            loss.backward()
+            optim.step()
+            optim.zero_grad()
+            updater.step()
+            losses.append(loss.item())
+        explore[1].step(frames=data.numel())
+        collector.update_policy_weights_()
+    collector.shutdown()
+    env.close()
+    assert len(losses) == 6 and all(math.isfinite(v) and v > 0 for v in losses)
