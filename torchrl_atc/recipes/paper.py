@@ -10,7 +10,7 @@ fuel preset: KBSF (the recipe ``kbsf``), shared PPO, DD-MARL and the ensemble ov
 first two (the recipe ``ppo`` with each method), and the ensemble whose arbitrator the planner
 teaches (the recipe ``arbiter``), ``--jobs`` of them at once, each ensemble once the KBSF and
 PPO runs it arbitrates have finished; then every method, the baseline, local
-search and the references (the constant policies, the two planners; `--quick` flies the first only) on the test scenarios,
+search and the references (the constant policies, the two planners, which `--quick` leaves out) on the test scenarios,
 with the unavoidable losses of separation and paired comparisons. Writes <out>/: the runs (kbsf/, ppo/, ddmarl/, ensemble/, ensemble_taught/), results.md (with the paper's gains beside
 ours, the command and the time it took), results.json, test_rewards.png,
 action_distribution.png, training_curves.png (read from the runs' logs), and rollouts.mcap
