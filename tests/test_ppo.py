@@ -164,7 +164,7 @@ def test_quick_ppo_beats_random_on_validation(trained, random_reward):
 def test_training_logs_the_reward_of_each_training_day(trained):
     runs, _ = trained
     steps, values = RunDir(runs, "ppo", "medium").scalars("day_reward_per_aircraft").T
-    assert len(values) >= 6  # 3,200 steps over 4 rows: about two whole days each (~345 steps a day; measured: 8)
+    assert len(values) >= 4  # 2,400 steps over 4 rows: a whole day each at least (~345 steps a day; measured: 4)
     assert (steps[1:] >= steps[:-1]).all() and ((values < -300) & (values > -1000)).all()  # baseline days: about -650
 
 

@@ -128,10 +128,11 @@ class PPOConfig:
     resume: bool = option(False, "continue from the run's checkpoint")
 
 
-PPO_QUICK = dict(frames=3_200, steps_per_batch=40, scenarios_per_env=4, epochs=3, validation_scenarios=2)
-"""The budget of ``--quick``: 46-58 s on the ELSA day, 75-86 s on so6:italy for ppo, ddmarl and
-ensemble (wall, 2-core dev VM; ``benchmarks/quick.py``)."""
-PPO_PRESETS = {"quick": (PPO_QUICK, "a smoke-test budget: about a minute on the ELSA day, 1.5 min on so6:italy "
+PPO_QUICK = dict(frames=2_400, steps_per_batch=40, scenarios_per_env=4, epochs=2, validation_scenarios=2)
+"""The budget of ``--quick``: 43-53 s on the ELSA day, 51-73 s on so6:italy for ppo, ddmarl and
+ensemble (wall, 2-core dev VM; ``benchmarks/quick.py``). 3,200 steps and 3 epochs took 75-86 s of
+CPU on so6:italy and gained ppo 3 points more there (``docs/results/quick/``)."""
+PPO_PRESETS = {"quick": (PPO_QUICK, "a smoke-test budget: under a minute on the ELSA day, 51-73 s on so6:italy "
                                     "(2 cores)")}
 
 
@@ -166,8 +167,8 @@ class ArbiterConfig:
 
 
 ARBITER_QUICK = dict(rounds=2, days=1, epochs=10, confidences=[0.5, 0.99], validation_scenarios=2)
-"""The budget of ``--quick``: 51 s on the ELSA day, 92 s on so6:italy (wall, 2-core dev VM; ``benchmarks/quick.py``)."""
-ARBITER_PRESETS = {"quick": (ARBITER_QUICK, "a smoke-test budget: about a minute on the ELSA day, 1.5 min on "
+"""The budget of ``--quick``: 51-60 s on the ELSA day, 92-98 s on so6:italy (wall, 2-core dev VM; ``benchmarks/quick.py``)."""
+ARBITER_PRESETS = {"quick": (ARBITER_QUICK, "a smoke-test budget: about a minute on the ELSA day, 1.6 min on "
                                             "so6:italy (2 cores)")}
 
 
@@ -195,7 +196,7 @@ PAPER_QUICK = dict(presets=["medium"], episodes=4)
 PAPER_QUICK_LEAVES_OUT = ("planner", "planner_speed_up")
 """References ``--quick`` does not fly: the planners are the slowest rows of the table (on so6:italy's
 4 test days the first took over two minutes); the learned methods and the baselines stay."""
-QUICK_MINUTES = {"elsa": 3.1, "so6:italy": 4.8}
+QUICK_MINUTES = {"elsa": 2.7, "so6:italy": 4.5}
 """How long ``torchrl-atc paper --quick`` took (wall, after install, numba's cache warm) by source, on
 the 2-core AMD EPYC development VM: what the run announces at its start."""
 
