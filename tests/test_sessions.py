@@ -133,9 +133,11 @@ def test_a_heavy_request_does_not_hold_up_another_clients_hello(standalone_serve
         worker.join(timeout=120)
         assert done.is_set()
         assert len(waits) >= 3, "the heavy request was too quick to test anything"
-        # a HELLO held behind the CONFIGURE would wait for most of it; a ratio, so a loaded machine does not fail it
-        assert max(waits) < 0.25 * took[0], (f"HELLO waited {max(waits):.2f} s behind another session's "
-                                             f"CONFIGURE of {took[0]:.2f} s")
+        # a HELLO held behind the CONFIGURE would wait for the rest of it: the first starts 0.3 s in, so over
+        # 80 % of a 2 s parse. A ratio, so a loaded machine does not fail it; half, because stretches of the
+        # parse that hold the GIL delayed one HELLO by 0.58 s of a 2.23 s CONFIGURE on 2 cores (CI, 2026-12-22)
+        assert max(waits) < 0.5 * took[0], (f"HELLO waited {max(waits):.2f} s behind another session's "
+                                            f"CONFIGURE of {took[0]:.2f} s")
     finally:
         heavy.close()
         light.close()
