@@ -39,22 +39,13 @@ def test_kbsf_learns_cartpole_through_torchrls_gym_env():
     env.close()
 
 
-def test_torchrls_value_based_marl_pieces_train_on_atcenv(synthetic_day):
-    # TorchRL's IQL (sota-implementations/multiagent/iql.py) built from its public pieces on
-    # ATCEnv(group="agents"): the same keys as on VMAS; only the recipe's DoneTransform goes
-    # (ATCEnv's per-aircraft done keys are already there). DQNLoss has no mask: padded slots,
-    # all zeros, are fitted too, towards the zero reward they get
-    from torch import nn
+def _q_network(env, annealing_steps: int):
+    """TorchRL's value-based multi-agent recipes' Q-network over ("agents", "observation") (shared
+    parameters, greedy values and actions by QValueModule) and its ε-greedy explorer."""
     from tensordict.nn import TensorDictModule, TensorDictSequential
-    from torchrl.collectors import Collector
-    from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+    from torch import nn
     from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule, SafeSequential
-    from torchrl.objectives import DQNLoss, SoftUpdate, ValueEstimators
 
-    from torchrl_atc.envs import ATCEnv
-
-    torch.manual_seed(0)
-    env = ATCEnv(synthetic_day, split="train", num_scenarios=2, max_steps=30, backend="inproc", group="agents")
     net = MultiAgentMLP(n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
                         n_agent_outputs=env.full_action_spec["agents", "action"].space.n, n_agents=env.n_agents,
                         centralised=False, share_params=True, depth=2, num_cells=64, activation_class=nn.Tanh)
@@ -63,19 +54,28 @@ def test_torchrls_value_based_marl_pieces_train_on_atcenv(synthetic_day):
                                 out_keys=[env.action_key, ("agents", "action_value"), ("agents", "chosen_action_value")],
                                 spec=env.full_action_spec_unbatched, action_space=None)
     qnet = SafeSequential(module, value_module)
-    explore = TensorDictSequential(qnet, EGreedyModule(eps_init=0.3, eps_end=0, annealing_num_steps=120,
+    explore = TensorDictSequential(qnet, EGreedyModule(eps_init=0.3, eps_end=0, annealing_num_steps=annealing_steps,
                                                        action_key=env.action_key, spec=env.full_action_spec_unbatched))
-    collector = Collector(env, explore, frames_per_batch=60, total_frames=180, auto_register_policy_transforms=False)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(60), sampler=SamplerWithoutReplacement(), batch_size=20)
-    loss_module = DQNLoss(qnet, delay_value=True)
-    loss_module.set_keys(action_value=("agents", "action_value"), action=env.action_key,
-                         value=("agents", "chosen_action_value"), reward=env.reward_key, done=("agents", "done"),
-                         terminated=("agents", "terminated"))
+    return qnet, explore
+
+
+def _train_q(env, explore, loss_module, total_frames: int, prepare=None) -> list[float]:
+    """The recipes' loop: batches of 60 frames into a replay buffer (``prepare`` edits each first),
+    3 minibatches of 20 per batch, a soft target update after each, ε annealed per batch; the losses."""
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+    from torchrl.objectives import SoftUpdate, ValueEstimators
+
     loss_module.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
     updater = SoftUpdate(loss_module, eps=0.95)
     optim = torch.optim.Adam(loss_module.parameters(), 1e-3)
+    collector = Collector(env, explore, frames_per_batch=60, total_frames=total_frames,
+                          auto_register_policy_transforms=False)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(60), sampler=SamplerWithoutReplacement(), batch_size=20)
     losses = []
     for data in collector:
+        if prepare is not None:
+            prepare(data)
         buffer.extend(data.reshape(-1))
         for _ in range(3):
             loss = loss_module(buffer.sample())["loss"]
@@ -85,8 +85,29 @@ def test_torchrls_value_based_marl_pieces_train_on_atcenv(synthetic_day):
             updater.step()
             losses.append(loss.item())
         explore[1].step(frames=data.numel())
+        collector.update_policy_weights_()
     collector.shutdown()
     env.close()
+    return losses
+
+
+def test_torchrls_value_based_marl_pieces_train_on_atcenv(synthetic_day):
+    # TorchRL's IQL (sota-implementations/multiagent/iql.py) built from its public pieces on
+    # ATCEnv(group="agents"): the same keys as on VMAS; only the recipe's DoneTransform goes
+    # (ATCEnv's per-aircraft done keys are already there). DQNLoss has no mask: padded slots,
+    # all zeros, are fitted too, towards the zero reward they get
+    from torchrl.objectives import DQNLoss
+
+    from torchrl_atc.envs import ATCEnv
+
+    torch.manual_seed(0)
+    env = ATCEnv(synthetic_day, split="train", num_scenarios=2, max_steps=30, backend="inproc", group="agents")
+    qnet, explore = _q_network(env, annealing_steps=120)
+    loss_module = DQNLoss(qnet, delay_value=True)
+    loss_module.set_keys(action_value=("agents", "action_value"), action=env.action_key,
+                         value=("agents", "chosen_action_value"), reward=env.reward_key, done=("agents", "done"),
+                         terminated=("agents", "terminated"))
+    losses = _train_q(env, explore, loss_module, total_frames=180)
     assert len(losses) == 9 and all(math.isfinite(v) and v > 0 for v in losses)
 
 
@@ -153,29 +174,17 @@ def test_torchrls_qmix_vdn_recipe_runs_on_atcenv_as_published(synthetic_day, mix
     # TorchRL's qmix_vdn.py (sota-implementations/multiagent/) line for line but Hydra, with
     # ATCEnv(group="agents") in VmasEnv's place: a team value over the slots, mixed from the
     # agents' chosen values, trained on the root reward and done (no per-aircraft keys needed)
-    from tensordict.nn import TensorDictModule, TensorDictSequential
-    from torch import nn
-    from torchrl.collectors import Collector
-    from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+    from tensordict.nn import TensorDictModule
     from torchrl.envs import RewardSum, TransformedEnv
-    from torchrl.modules import EGreedyModule, MultiAgentMLP, QMixer, QValueModule, SafeSequential, VDNMixer
-    from torchrl.objectives import QMixerLoss, SoftUpdate, ValueEstimators
+    from torchrl.modules import QMixer, VDNMixer
+    from torchrl.objectives import QMixerLoss
 
     from torchrl_atc.envs import ATCEnv
 
     torch.manual_seed(0)
     env = ATCEnv(synthetic_day, split="train", num_scenarios=2, max_steps=30, backend="inproc", group="agents")
     env = TransformedEnv(env, RewardSum(in_keys=[env.reward_key], out_keys=[("agents", "episode_reward")]))
-    net = MultiAgentMLP(n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
-                        n_agent_outputs=env.full_action_spec["agents", "action"].space.n, n_agents=env.n_agents,
-                        centralised=False, share_params=True, depth=2, num_cells=64, activation_class=nn.Tanh)
-    module = TensorDictModule(net, in_keys=[("agents", "observation")], out_keys=[("agents", "action_value")])
-    value_module = QValueModule(action_value_key=("agents", "action_value"),
-                                out_keys=[env.action_key, ("agents", "action_value"), ("agents", "chosen_action_value")],
-                                spec=env.full_action_spec_unbatched, action_space=None)
-    qnet = SafeSequential(module, value_module)
-    explore = TensorDictSequential(qnet, EGreedyModule(eps_init=0.3, eps_end=0, annealing_num_steps=60,
-                                                       action_key=env.action_key, spec=env.full_action_spec_unbatched))
+    qnet, explore = _q_network(env, annealing_steps=60)
     if mixer_type == "qmix":
         mixer = TensorDictModule(QMixer(state_shape=env.observation_spec_unbatched["agents", "observation"].shape,
                                         mixing_embed_dim=32, n_agents=env.n_agents, device="cpu"),
@@ -184,30 +193,15 @@ def test_torchrls_qmix_vdn_recipe_runs_on_atcenv_as_published(synthetic_day, mix
     else:
         mixer = TensorDictModule(VDNMixer(n_agents=env.n_agents, device="cpu"),
                                  in_keys=[("agents", "chosen_action_value")], out_keys=["chosen_action_value"])
-    collector = Collector(env, explore, frames_per_batch=60, total_frames=120, auto_register_policy_transforms=False)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(60), sampler=SamplerWithoutReplacement(), batch_size=20)
     loss_module = QMixerLoss(qnet, mixer, delay_value=True)
     loss_module.set_keys(action_value=("agents", "action_value"), local_value=("agents", "chosen_action_value"),
                          global_value="chosen_action_value", action=env.action_key)
-    loss_module.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
-    updater = SoftUpdate(loss_module, eps=0.95)
-    optim = torch.optim.Adam(loss_module.parameters(), 1e-3)
-    losses = []
-    for data in collector:
-        data.set(("next", "reward"), data.get(("next", env.reward_key)).mean(-2))  # the recipe's team reward
+
+    def team_reward(data):  # the recipe's: the agents' mean reward and return, at the root
+        data.set(("next", "reward"), data.get(("next", env.reward_key)).mean(-2))
         del data["next", env.reward_key]
         data.set(("next", "episode_reward"), data.get(("next", "agents", "episode_reward")).mean(-2))
         del data["next", "agents", "episode_reward"]
-        buffer.extend(data.reshape(-1))
-        for _ in range(3):
-            loss = loss_module(buffer.sample())["loss"]
-            loss.backward()
-            optim.step()
-            optim.zero_grad()
-            updater.step()
-            losses.append(loss.item())
-        explore[1].step(frames=data.numel())
-        collector.update_policy_weights_()
-    collector.shutdown()
-    env.close()
+
+    losses = _train_q(env, explore, loss_module, total_frames=120, prepare=team_reward)
     assert len(losses) == 6 and all(math.isfinite(v) and v > 0 for v in losses)
